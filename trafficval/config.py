@@ -1,0 +1,345 @@
+"""Settings: one frozen dataclass per stage, loaded from one TOML file.
+
+Every default lives in a dataclass below, and ``trafficval/defaults.toml`` repeats
+each one with its justification (a test checks the two agree). A settings file
+has one table per section (``[spaces]``, ``[ingest]``, ``[sim]``, ``[reward]``,
+``[learner]``, ``[train]``, ``[validate]``, ``[report]``); command lines override
+single values with ``--set section.key=value``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+FEET_TO_M = 0.3048  # exact, by definition of the international foot
+FRAME_S = 0.1  # NGSIM frame period (10 Hz)
+
+
+class ConfigError(ValueError):
+    """A settings file or override that cannot be used; the message names file and key."""
+
+
+@dataclass(frozen=True)
+class SpacesConfig:
+    """Thresholds of the state and action spaces (DESIGN.md, Vocabulary)."""
+
+    close_m: float = 11.0
+    far_m: float = 27.0
+    sight_m: float = 45.0
+    stable_mps: float = 0.1
+    maintain_mps2: float = 0.25
+    hard_mps2: float = 3.0
+    lane_position: bool = True
+    n_lanes: int = 5
+    maintain_sd_mps2: float = 0.075
+    accel_low_mps2: float = 0.5
+    accel_high_mps2: float = 2.5
+    hard_base_mps2: float = 3.5
+    hard_sd_mps2: float = 0.3
+
+    def __post_init__(self) -> None:
+        _positive(self, "spaces", "close_m", "far_m", "sight_m", "hard_mps2", "n_lanes")
+        _nonnegative(self, "spaces", "stable_mps", "maintain_mps2", "maintain_sd_mps2")
+        _nonnegative(self, "spaces", "accel_low_mps2", "hard_base_mps2", "hard_sd_mps2")
+        if not self.close_m <= self.far_m <= self.sight_m:
+            raise ConfigError(
+                "spaces: need close_m <= far_m <= sight_m, got "
+                f"{self.close_m}, {self.far_m}, {self.sight_m}"
+            )
+        if not self.maintain_mps2 < self.hard_mps2:
+            raise ConfigError("spaces: need maintain_mps2 < hard_mps2")
+        if not self.accel_low_mps2 <= self.accel_high_mps2:
+            raise ConfigError("spaces: need accel_low_mps2 <= accel_high_mps2")
+        if self.n_lanes < 2:
+            raise ConfigError(f"spaces.n_lanes must be >= 2, got {self.n_lanes}")
+
+
+@dataclass(frozen=True)
+class IngestConfig:
+    """How NGSIM files become frame and decision-step tables."""
+
+    location: str = "us-101"
+    step_frames: int = 10
+    accel_source: str = "velocity"
+    modelled_lanes: tuple[int, ...] = (1, 2, 3, 4, 5)
+    cache: bool = True
+
+    def __post_init__(self) -> None:
+        _positive(self, "ingest", "step_frames")
+        if self.accel_source not in ("velocity", "v_acc"):
+            raise ConfigError(
+                f"ingest.accel_source must be 'velocity' or 'v_acc', got {self.accel_source!r}"
+            )
+        lanes = self.modelled_lanes
+        if not lanes or list(lanes) != list(range(1, len(lanes) + 1)):
+            raise ConfigError(f"ingest.modelled_lanes must be 1..n consecutive, got {list(lanes)}")
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward r = w_c C + w_s S + w_d D + w_e E (DESIGN.md); the authors' weights."""
+
+    w_collision: float = 1000.0
+    w_speed: float = 1.0
+    w_distance: float = 4.0
+    w_effort: float = 10.0
+
+    def __post_init__(self) -> None:
+        _nonnegative(self, "reward", "w_collision", "w_speed", "w_distance", "w_effort")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The batched ring-road simulator."""
+
+    n_vehicles: int = 125
+    n_lanes: int = 5
+    lane_width_m: float = 3.7
+    road_length_m: float = 600.0
+    step_s: float = 1.0
+    v_min_mps: float = 10.0 / 3.6
+    v_max_mps: float = 88.0 / 3.6
+    v_init_mean_mps: float = 16.0
+    v_init_sd_mps: float = 3.0
+    vehicle_length_m: float = 4.5
+
+    def __post_init__(self) -> None:
+        _positive(self, "sim", "n_vehicles", "n_lanes", "lane_width_m", "road_length_m")
+        _positive(self, "sim", "step_s", "v_min_mps", "v_max_mps", "vehicle_length_m")
+        _nonnegative(self, "sim", "v_init_sd_mps")
+        if self.v_min_mps >= self.v_max_mps:
+            raise ConfigError("sim: need v_min_mps < v_max_mps")
+        capacity = int(self.n_lanes * self.road_length_m // (2.0 * self.vehicle_length_m))
+        if self.n_vehicles > capacity:
+            raise ConfigError(
+                f"sim.n_vehicles = {self.n_vehicles} does not fit on {self.n_lanes} lanes of "
+                f"{self.road_length_m} m (at most {capacity} with one vehicle length of spacing)"
+            )
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The level-k training loop."""
+
+    levels: int = 3
+    episodes: int = 40
+    steps_per_episode: int = 200
+    n_envs: int = 16
+    seed: int = 2019
+    mixture: bool = False
+
+    def __post_init__(self) -> None:
+        _positive(self, "train", "levels", "episodes", "steps_per_episode", "n_envs")
+
+
+@dataclass(frozen=True)
+class ValidateConfig:
+    """The per-driver, per-state comparison of the paper."""
+
+    method: str = "conover"
+    alpha: float = 0.05
+    n_limits: tuple[int, ...] = (1, 3, 5)
+    floor: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.method not in ("conover", "exact"):
+            raise ConfigError(f"validate.method must be 'conover' or 'exact', got {self.method!r}")
+        if not 0.0 < self.alpha < 1.0:
+            raise ConfigError(f"validate.alpha must be in (0, 1), got {self.alpha}")
+        if not self.n_limits or min(self.n_limits) < 1:
+            raise ConfigError(f"validate.n_limits must be >= 1, got {list(self.n_limits)}")
+        if not 0.0 <= self.floor < 1.0 / 7.0:
+            raise ConfigError(f"validate.floor must be in [0, 1/7), got {self.floor}")
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    """How reports are drawn."""
+
+    dpi: int = 110
+    title: str = "trafficval validation report"
+
+    def __post_init__(self) -> None:
+        _positive(self, "report", "dpi")
+
+
+def _learner_default() -> Any:
+    from trafficval.rl.jaakkola import JaakkolaConfig
+
+    return JaakkolaConfig()
+
+
+@dataclass(frozen=True)
+class Config:
+    """All settings of all stages."""
+
+    spaces: SpacesConfig = field(default_factory=SpacesConfig)
+    ingest: IngestConfig = field(default_factory=IngestConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    learner: Any = field(default_factory=_learner_default)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    validate: ValidateConfig = field(default_factory=ValidateConfig)
+    report: ReportConfig = field(default_factory=ReportConfig)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """Plain nested dict (tuples as lists): what artefacts record as their config."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    def digest(self, *sections: str) -> str:
+        """Short SHA-256 of the given sections (all if none), for cache keys."""
+        d = self.to_dict()
+        keep = {k: d[k] for k in (sections or tuple(d))}
+        return hashlib.sha256(json.dumps(keep, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _section_types() -> dict[str, type]:
+    hints = get_type_hints(Config)
+    out: dict[str, type] = {}
+    for f in fields(Config):
+        t = hints[f.name]
+        out[f.name] = type(f.default_factory()) if t is Any else t  # type: ignore[misc]
+    return out
+
+
+def _coerce(value: Any, typ: Any, where: str) -> Any:
+    origin = get_origin(typ)
+    if origin is tuple:
+        (inner, *_rest) = get_args(typ)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        return tuple(_coerce(v, inner, where) for v in value)
+    if typ is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false"):
+            return value.lower() == "true"
+        raise ConfigError(f"{where}: expected true or false, got {value!r}")
+    if typ is int:
+        if isinstance(value, bool) or not isinstance(value, (int, str)):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        try:
+            return int(value)
+        except ValueError:
+            raise ConfigError(f"{where}: expected an integer, got {value!r}") from None
+    if typ is float:
+        if isinstance(value, bool):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where}: expected a number, got {value!r}") from None
+    if typ is str:
+        return str(value)
+    return value
+
+
+def _parse_override(text: str) -> tuple[str, str, Any]:
+    key, sep, raw = text.partition("=")
+    section, dot, name = key.strip().partition(".")
+    if not sep or not dot or not name:
+        raise ConfigError(f"--set {text!r}: expected section.key=value")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return section, name, value
+
+
+def load_config(
+    path: str | Path | None = None,
+    overrides: Sequence[str] = (),
+    *,
+    values: Mapping[str, Mapping[str, Any]] | None = None,
+) -> tuple[Config, dict[str, str]]:
+    """Build the effective :class:`Config` and the origin of every value.
+
+    Layers, later wins: defaults, the TOML file ``path``, ``values`` (what a command
+    line sets through dedicated flags), then ``--set`` style ``overrides``. Returns
+    the config and a map ``"section.key" -> origin`` (``default``, the file path,
+    ``command line``).
+    """
+    types = _section_types()
+    layers: list[tuple[str, Mapping[str, Mapping[str, Any]]]] = []
+    if path is not None:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError(f"{p}: settings file not found") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+        layers.append((str(p), data))
+    if values:
+        layers.append(("command line", values))
+    if overrides:
+        ov: dict[str, dict[str, Any]] = {}
+        for text in overrides:
+            section, name, value = _parse_override(text)
+            ov.setdefault(section, {})[name] = value
+        layers.append(("command line", ov))
+
+    merged: dict[str, dict[str, Any]] = {s: {} for s in types}
+    origin: dict[str, str] = {}
+    for section, cls in types.items():
+        for f in fields(cls):
+            origin[f"{section}.{f.name}"] = "default"
+    for where, data in layers:
+        for section, table in data.items():
+            if section not in types:
+                raise ConfigError(
+                    f"{where}: unknown section [{section}] (known: {', '.join(types)})"
+                )
+            if not isinstance(table, Mapping):
+                raise ConfigError(f"{where}: [{section}] must be a table")
+            cls = types[section]
+            hints = get_type_hints(cls)
+            for name, value in table.items():
+                if name not in hints:
+                    known = ", ".join(f.name for f in fields(cls))
+                    raise ConfigError(f"{where}: unknown setting {section}.{name} (known: {known})")
+                merged[section][name] = _coerce(value, hints[name], f"{where}: {section}.{name}")
+                origin[f"{section}.{name}"] = where
+    built: dict[str, Any] = {}
+    for section, cls in types.items():
+        try:
+            built[section] = cls(**merged[section])
+        except ConfigError as exc:
+            src = sorted({origin[f"{section}.{k}"] for k in merged[section]}) or ["defaults"]
+            raise ConfigError(f"{', '.join(src)}: {exc}") from None
+        except ValueError as exc:
+            src = sorted({origin[f"{section}.{k}"] for k in merged[section]}) or ["defaults"]
+            raise ConfigError(f"{', '.join(src)}: {section}: {exc}") from None
+    return Config(**built), origin
+
+
+def config_from_dict(data: Mapping[str, Mapping[str, Any]]) -> Config:
+    """Rebuild a :class:`Config` from :meth:`Config.to_dict` output (artefact metadata)."""
+    config, _ = load_config(values=data)
+    return config
+
+
+def _positive(obj: Any, section: str, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not value > 0:
+            raise ConfigError(f"{section}.{name} must be > 0, got {value}")
+
+
+def _nonnegative(obj: Any, section: str, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not value >= 0:
+            raise ConfigError(f"{section}.{name} must be >= 0, got {value}")

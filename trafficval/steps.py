@@ -1,0 +1,150 @@
+"""Decision steps: a frame table resampled into 1 s steps per driver.
+
+A decision step of ``step_frames`` frames (10 frames = 1 s, the simulator's policy
+period) runs on the global frame clock, from frame ``k * step_frames`` to
+``(k + 1) * step_frames``, so all drivers decide in the same instants, as the
+simulated ones do. For each step the *state* is quantised from the scene at the
+start frame and the *action* is classified from what the driver did over the step:
+a lane change if the lane id differs between the end and the start (to a lower id:
+left), otherwise the mean acceleration over the step, ``(v_end - v_start) / 1 s``
+(``ingest.accel_source = "velocity"``, the default: it is the exact mean of the
+acceleration and does not suffer from NGSIM's clipping of ``v_Acc`` at
++-11.2 ft/s^2) or the mean of the frames' ``v_Acc`` (``"v_acc"``).
+
+A step is used only if the driver has every frame of it and stays on a modelled
+lane (1-5 on US-101) throughout. Excluded steps are counted by reason:
+
+* ``partial_first`` / ``partial_last``: the part of a track before its first /
+  after its last step boundary (one per track that has such a part);
+* ``missing_frames``: a step whose frames are not all present;
+* ``off_mainline``: the ego is on a lane that is not modelled (US-101 lanes 6-8:
+  auxiliary lane, on-ramp, off-ramp) at some frame of the step, i.e. it is
+  there or enters or leaves it. Vehicles on those lanes are not neighbours either.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from trafficval.config import FRAME_S, Config
+from trafficval.scene import find_neighbours
+from trafficval.spaces import SLOT_NAMES, classify_action, observe
+
+STEP_COLUMNS: tuple[str, ...] = (
+    "location", "period", "vehicle_id", "t_s", "frame", "lane", "lane_position",
+    *(f"{s}_{k}" for s in SLOT_NAMES for k in ("distance", "motion")),
+    "state", "accel_mps2", "action", "v_mps", "front_gap_m", "front_closing_mps",
+)  # fmt: skip
+EXCLUSION_REASONS: tuple[str, ...] = (
+    "partial_first", "partial_last", "missing_frames", "off_mainline",
+)  # fmt: skip
+
+
+@dataclass
+class StepStats:
+    """Counts of used and excluded decision steps (the ingest summary)."""
+
+    decision_steps: int = 0
+    drivers: int = 0
+    excluded: dict[str, int] = field(default_factory=lambda: dict.fromkeys(EXCLUSION_REASONS, 0))
+
+
+def decision_steps(frames: pd.DataFrame, config: Config) -> tuple[pd.DataFrame, StepStats]:
+    """Decision-step table (one row per driver per used step) of a frame table.
+
+    ``frames`` must be sorted by location, period, vehicle and frame (as the readers
+    return it) with unique frames per vehicle.
+    """
+    step = config.ingest.step_frames
+    stats = StepStats()
+    n = len(frames)
+    if n == 0:
+        return pd.DataFrame({c: pd.Series(dtype="float64") for c in STEP_COLUMNS}), stats
+    loc_codes, loc_uniques = pd.factorize(frames["location"], sort=True)
+    per_codes, per_uniques = pd.factorize(frames["period"], sort=True)
+    vid = frames["vehicle_id"].to_numpy(np.int64)
+    frame = frames["frame"].to_numpy(np.int64)
+    lane = frames["lane"].to_numpy(np.int64)
+    v = frames["v_mps"].to_numpy(np.float64)
+    lp_code = loc_codes.astype(np.int64) * len(per_uniques) + per_codes
+    driver_key = np.stack([lp_code, vid])
+    # track boundaries: rows sorted by (location, period, vehicle, frame)
+    new_track = np.ones(n, dtype=bool)
+    new_track[1:] = (lp_code[1:] != lp_code[:-1]) | (vid[1:] != vid[:-1])
+    track_id = np.cumsum(new_track) - 1
+    order_ok = np.all((np.diff(frame) > 0) | new_track[1:])
+    if not order_ok:
+        raise ValueError("frame table must be sorted by location, period, vehicle and frame")
+
+    modelled = np.isin(lane, np.asarray(config.ingest.modelled_lanes))
+    off = np.concatenate([[0], np.cumsum(~modelled)])  # off[i] = off-mainline rows before i
+
+    # track-level partial steps
+    first_idx = np.flatnonzero(new_track)
+    last_idx = np.concatenate([first_idx[1:] - 1, [n - 1]])
+    stats.excluded["partial_first"] = int((frame[first_idx] % step != 0).sum())
+    stats.excluded["partial_last"] = int((frame[last_idx] % step != 0).sum())
+    grid_first = -(-frame[first_idx] // step)  # ceil
+    grid_last = frame[last_idx] // step
+    n_grid = np.maximum(grid_last - grid_first, 0)  # full grid intervals inside each track
+
+    start = np.flatnonzero(frame % step == 0)
+    end = start + step
+    in_range = end < n
+    end_c = np.where(in_range, end, 0)
+    complete = (
+        in_range & (track_id[end_c] == track_id[start]) & (frame[end_c] == frame[start] + step)
+    )
+    start, end = start[complete], end[complete]
+    stats.excluded["missing_frames"] = int(n_grid.sum() - start.size)
+    mainline = (off[end + 1] - off[start]) == 0
+    stats.excluded["off_mainline"] = int((~mainline).sum())
+    start, end = start[mainline], end[mainline]
+
+    # scene at decision-step frames only: candidates are modelled-lane rows of those frames
+    cand = np.flatnonzero((frame % step == 0) & modelled)
+    group = lp_code[cand] * (int(frame.max()) + 1) + frame[cand]
+    is_query = np.zeros(cand.size, dtype=bool)
+    pos_in_cand = np.searchsorted(cand, start)
+    is_query[pos_in_cand] = True
+    nb = find_neighbours(group, lane[cand], frames["y_m"].to_numpy(np.float64)[cand], v[cand],
+                         query=is_query)  # fmt: skip
+    gap = nb.gap_m[pos_in_cand]
+    closing = nb.closing_mps[pos_in_cand]
+    d, m, lpos, state = observe(gap, closing, lane[start], config.spaces)
+
+    dt = step * FRAME_S
+    if config.ingest.accel_source == "velocity":
+        accel = (v[end] - v[start]) / dt
+    else:
+        csum = np.concatenate([[0.0], np.cumsum(frames["a_mps2"].to_numpy(np.float64))])
+        accel = (csum[end] - csum[start]) / step
+    action = classify_action(accel, lane[end] - lane[start], config.spaces)
+
+    cols: dict[str, object] = {
+        "location": pd.Categorical.from_codes(loc_codes[start], categories=loc_uniques),
+        "period": pd.Categorical.from_codes(per_codes[start], categories=per_uniques),
+        "vehicle_id": vid[start],
+        "t_s": frame[start] * FRAME_S,
+        "frame": frame[start],
+        "lane": lane[start].astype(np.int16),
+        "lane_position": lpos.astype(np.int8),
+    }
+    for k, name in enumerate(SLOT_NAMES):
+        cols[f"{name}_distance"] = d[:, k].astype(np.int8)
+        cols[f"{name}_motion"] = m[:, k].astype(np.int8)
+    cols.update(
+        state=state.astype(np.int64),
+        accel_mps2=accel,
+        action=action.astype(np.int8),
+        v_mps=v[start],
+        front_gap_m=gap[:, 0],
+        front_closing_mps=closing[:, 0],
+    )
+    out = pd.DataFrame(cols)
+    stats.decision_steps = len(out)
+    stats.drivers = int(np.unique(driver_key[:, start], axis=1).shape[1]) if len(out) else 0
+    return out, stats
