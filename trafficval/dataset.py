@@ -25,7 +25,7 @@ import pandas as pd
 from trafficval import __version__
 from trafficval.artifacts import file_sha256, provenance, read_parquet, write_parquet
 from trafficval.config import Config
-from trafficval.ingest import ReadStats, combine, read_source
+from trafficval.ingest import IngestError, ReadStats, combine, read_source
 from trafficval.steps import StepStats, decision_steps
 
 CACHE_FORMAT = 1  # bump when the frame-table layout changes
@@ -122,22 +122,13 @@ def build_steps(
     digests = []
     for p in paths:
         if not Path(p).is_file():
-            from trafficval.ingest import IngestError
-
             raise IngestError(str(p), "file not found")
         digests.append(file_sha256(p))
-    summary.files = [{"name": Path(p).name, "sha256": d} for p, d in zip(paths, digests)]
-    key = hashlib.sha256(
-        json.dumps(
-            [
-                sorted(digests),
-                location,
-                config.digest("spaces", "ingest"),
-                __version__,
-                CACHE_FORMAT,
-            ]
-        ).encode()
-    ).hexdigest()[:32]
+    summary.files = [
+        {"name": Path(p).name, "sha256": d} for p, d in zip(paths, digests, strict=True)
+    ]
+    parts = [sorted(digests), location, config.digest("spaces", "ingest"), __version__]
+    key = hashlib.sha256(json.dumps([*parts, CACHE_FORMAT]).encode()).hexdigest()[:32]
     steps_cache = None if cdir is None else cdir / f"steps-{key}.parquet"
     if steps_cache is not None and steps_cache.exists():
         try:
@@ -154,7 +145,7 @@ def build_steps(
 
     tables, labels, hits = [], [], 0
     stats = ReadStats()
-    for p, d in zip(paths, digests):
+    for p, d in zip(paths, digests, strict=True):
         if on_file is not None:
             on_file(Path(p).name)
         frames, st, hit = load_frames(p, location=location, cache_dir=cdir, digest=d)

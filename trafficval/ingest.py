@@ -194,10 +194,10 @@ def _read_header_csv(member: _Member) -> pd.DataFrame:
             text = io.TextIOWrapper(fh, encoding="utf-8-sig", newline="")
             header = pd.read_csv(text, nrows=0).columns
             names = [_CANONICAL.get(str(c).strip().lower()) for c in header]
-            unknown = [str(c) for c, n in zip(header, names) if n is None]
+            unknown = [str(c) for c, n in zip(header, names, strict=True) if n is None]
             if unknown:
                 raise IngestError(member.label, f"unknown column(s) {', '.join(unknown)}")
-            rename = {c: n for c, n in zip(header, names)}
+            rename = {c: n for c, n in zip(header, names, strict=True)}
             missing = [c for c in REQUIRED_COLUMNS if c not in rename.values()]
             if missing:
                 raise IngestError(member.label, f"missing required column(s) {', '.join(missing)}")
@@ -259,8 +259,12 @@ def _to_frame_table(
     for col in REQUIRED_COLUMNS:
         nan = df[col].isna().to_numpy()
         if nan.any():
-            raise IngestError(label, f"NaN/missing value in required column {col} "
-                              f"({int(nan.sum())} rows, first at data row {int(np.flatnonzero(nan)[0]) + 1})")  # fmt: skip
+            first = int(np.flatnonzero(nan)[0]) + 1
+            raise IngestError(
+                label,
+                f"NaN/missing value in required column {col} "
+                f"({int(nan.sum())} rows, first at data row {first})",
+            )
     length_ft = df["v_Length"].to_numpy(dtype=np.float64)
     med = float(np.median(length_ft))
     if not 6.0 <= med <= 120.0:
@@ -383,8 +387,8 @@ def combine(tables: list[pd.DataFrame], labels: list[str]) -> pd.DataFrame:
             i = int(np.flatnonzero(dup)[0])
             raise IngestError(
                 " + ".join(labels),
-                f"the files overlap: vehicle {out['vehicle_id'].iat[i]} frame {out['frame'].iat[i]} "
-                f"of period {out['period'].iat[i]} appears twice",
+                f"the files overlap: vehicle {out['vehicle_id'].iat[i]} "
+                f"frame {out['frame'].iat[i]} of period {out['period'].iat[i]} appears twice",
             )
     for col in ("location", "period"):
         out[col] = out[col].astype("category")
