@@ -1,0 +1,236 @@
+"""Readers: every layout and compression gives the same frame table; bad input fails clearly."""
+
+from __future__ import annotations
+
+import bz2
+import gzip
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from ngsim_builders import Track, raw_table, write_dot_csv, write_whitespace
+
+from trafficval.config import FEET_TO_M, load_config
+from trafficval.dataset import build_steps
+from trafficval.ingest import IngestError, read_source
+
+TRACKS = [
+    Track(1, range(0, 41), 2, 100.0, 20.0, 0.5),
+    Track(2, range(3, 41), [2] * 10 + [1] * 28, 130.0, 18.0),
+    Track(3, range(0, 31), 7, 90.0, 15.0),
+]
+NAME = "trajectories-0805am-0820am"
+CONFIG, _ = load_config()
+
+
+@pytest.fixture()
+def raw() -> pd.DataFrame:
+    return raw_table(TRACKS)
+
+
+@pytest.fixture()
+def txt(tmp_path: Path, raw: pd.DataFrame) -> Path:
+    return write_whitespace(raw, tmp_path / f"{NAME}.txt")
+
+
+def test_whitespace_release_converts_feet_exactly(txt: Path, raw: pd.DataFrame) -> None:
+    frames, stats = read_source(txt)
+    assert stats.rows_read == len(raw)
+    raw = raw.sort_values(["Vehicle_ID", "Frame_ID"]).reset_index(drop=True)
+    assert frames.y_m.tolist() == (raw.Local_Y * FEET_TO_M).tolist()
+    assert frames.v_mps.tolist() == (raw.v_Vel * FEET_TO_M).tolist()
+    assert frames.a_mps2.tolist() == (raw.v_Acc * FEET_TO_M).tolist()
+    assert frames.lane.tolist() == raw.Lane_ID.tolist()
+    assert frames.t_s.tolist() == (raw.Frame_ID * 0.1).tolist()
+    assert set(frames.period) == {"0805am-0820am"}
+    assert list(frames.columns) == [
+        "location", "period", "vehicle_id", "frame", "t_s", "lane", "y_m", "x_m", "v_mps",
+        "a_mps2", "length_m", "class", "preceding", "space_headway_m",
+    ]  # fmt: skip
+
+
+def _compressed(txt: Path, kind: str) -> Path:
+    data = txt.read_bytes()
+    if kind == "gz":
+        out = txt.with_name(txt.name + ".gz")
+        out.write_bytes(gzip.compress(data))
+    elif kind == "bz2":
+        out = txt.with_name(txt.name + ".bz2")
+        out.write_bytes(bz2.compress(data))
+    else:
+        out = txt.with_suffix(".zip")
+        with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr(txt.name, data)
+    return out
+
+
+@pytest.mark.parametrize("kind", ["gz", "bz2", "zip"])
+def test_compressed_files_read_the_same(txt: Path, kind: str) -> None:
+    ref, _ = read_source(txt)
+    got, _ = read_source(_compressed(txt, kind))
+    pd.testing.assert_frame_equal(got, ref)
+
+
+@pytest.mark.parametrize("compress", [None, "gz", "zip"])
+def test_dot_csv_export_matches_the_whitespace_release(
+    tmp_path: Path, raw: pd.DataFrame, txt: Path, compress: str | None
+) -> None:
+    csv = write_dot_csv(raw, tmp_path / "ngsim.csv")
+    if compress:
+        csv = _compressed(csv, compress)
+    got, stats = read_source(csv, location="us-101")
+    ref, _ = read_source(txt)
+    assert stats.rows_other_locations == len(raw)  # the i-80 copy is filtered out
+    # the period comes from the clock origin (08:04:xx local) -> the 0805am window
+    assert set(got.period) == {"0805am-0820am"}
+    pd.testing.assert_frame_equal(got, ref, check_exact=False, rtol=1e-12)
+    other, _ = read_source(csv, location="I-80")
+    assert len(other) == len(raw) and set(other.location) == {"i-80"}
+
+
+def write_text(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+BAD_CASES = {
+    "empty": (lambda p, raw: write_text(p / "e.txt", ""), "empty file"),
+    "blank": (lambda p, raw: write_text(p / "b.txt", "\n\n"), "empty file"),
+    "columns": (
+        lambda p, raw: write_text(p / "c.txt", "1 2 3\n"),
+        "expected 18 whitespace-separated columns",
+    ),
+    "header-only": (
+        lambda p, raw: write_text(p / "h.csv", ",".join(raw.columns) + "\n"),
+        "no data rows",
+    ),
+    "missing-column": (
+        lambda p, raw: _csv(p / "m.csv", raw.drop(columns=["v_Vel"])),
+        "missing required column",
+    ),
+    "unknown-column": (
+        lambda p, raw: _csv(p / "u.csv", raw.assign(speed_mph=1.0)),
+        "unknown column",
+    ),
+    "non-numeric": (
+        lambda p, raw: _csv(p / "n.csv", raw.astype({"v_Vel": object}).assign(v_Vel="fast")),
+        "non-numeric value 'fast' in column v_Vel (line 2)",
+    ),
+    "nan": (
+        lambda p, raw: _csv(p / "nan.csv", raw.assign(Lane_ID=np.where(raw.index == 5, np.nan,
+                                                                         raw.Lane_ID))),
+        "NaN/missing value in required column Lane_ID",
+    ),  # fmt: skip
+    "duplicates": (
+        lambda p, raw: write_whitespace(pd.concat([raw, raw.iloc[[4]]]), p / "d.txt"),
+        "duplicate rows for vehicle 1 frame 4",
+    ),
+    "unknown-lane": (
+        lambda p, raw: write_whitespace(raw.assign(Lane_ID=raw.Lane_ID.where(raw.index != 3, 9)),
+                                        p / "l.txt"),
+        "lane id(s) [9.0] outside the known set for us-101",
+    ),  # fmt: skip
+    "metres": (
+        lambda p, raw: write_whitespace(raw.assign(v_Length=raw.v_Length * FEET_TO_M), p / "m.txt"),
+        "expected feet",
+    ),
+    "truncated-gz": (
+        lambda p, raw: _truncate(_compressed(write_whitespace(raw, p / "t.txt"), "gz")),
+        "truncated or corrupt",
+    ),
+    "truncated-zip": (
+        lambda p, raw: _truncate(_compressed(write_whitespace(raw, p / "t.txt"), "zip")),
+        "not a readable zip archive",
+    ),
+    "location": (
+        lambda p, raw: write_dot_csv(raw, p / "loc.csv", location="lankershim", extra_location=None),
+        "location filter 'us-101' matches no rows (found: lankershim)",
+    ),
+}
+
+
+def _csv(path: Path, df: pd.DataFrame) -> Path:
+    df.to_csv(path, index=False)
+    return path
+
+
+def _truncate(path: Path) -> Path:
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    return path
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CASES))
+def test_bad_input_gives_one_clear_error(tmp_path: Path, raw: pd.DataFrame, case: str) -> None:
+    make, message = BAD_CASES[case]
+    path = make(tmp_path, raw)
+    with pytest.raises(IngestError) as err:
+        read_source(path)
+    text = str(err.value)
+    assert message in text
+    assert text.startswith(str(path)), text  # names the file first
+    assert "\n" not in text
+
+
+def test_odd_but_usable_data_is_counted(tmp_path: Path, raw: pd.DataFrame) -> None:
+    raw = raw.copy()
+    raw.loc[raw.index[:3], "v_Acc"] = -11.2  # NGSIM's clip
+    raw = raw[raw.Frame_ID != 20]  # a gap in every track
+    frames, stats = read_source(write_whitespace(raw, tmp_path / "odd.txt"))
+    assert stats.v_acc_clipped == 3
+    assert stats.frame_gaps == 3
+    assert len(frames) == len(raw)
+
+
+def test_cache_hits_on_same_content_and_misses_on_change(
+    tmp_path: Path, txt: Path, raw: pd.DataFrame
+) -> None:
+    cache = tmp_path / "cache"
+    first, meta, s1 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True)
+    assert s1.cache.startswith("miss")
+    copy = tmp_path / "renamed.txt"
+    copy.write_bytes(txt.read_bytes())
+    second, meta2, s2 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True)
+    assert s2.cache.startswith("hit")
+    pd.testing.assert_frame_equal(first, second)
+    assert s2.decision_steps == s1.decision_steps and s2.excluded == s1.excluded
+    # another threshold: the frames come from the cache, the steps are recomputed
+    cfg, _ = load_config(overrides=["spaces.close_m=5.0"])
+    _, _, s3 = build_steps([txt], cfg, cache_dir=cache, use_cache=True)
+    assert s3.cache == "miss (frames cached for 1/1 files)"
+    # a damaged cache entry is recomputed, not fatal
+    for f in cache.glob("steps-*.parquet"):
+        f.write_bytes(b"garbage")
+    again, _, s4 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True)
+    pd.testing.assert_frame_equal(first, again)
+    # new content: a miss
+    write_whitespace(raw.assign(v_Vel=raw.v_Vel + 1.0), txt)
+    _, _, s5 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True)
+    assert s5.cache == "miss (frames cached for 0/1 files)"
+
+
+def test_metadata_records_config_inputs_and_version(txt: Path) -> None:
+    from trafficval import __version__
+    from trafficval.artifacts import file_sha256
+
+    _, meta, summary = build_steps([txt], CONFIG, use_cache=False)
+    assert meta["trafficval_version"] == __version__
+    assert meta["config"]["spaces"]["close_m"] == 11.0
+    assert meta["inputs"] == [{"name": txt.name, "sha256": file_sha256(txt)}]
+    assert meta["summary"]["decision_steps"] == summary.decision_steps > 0
+
+
+def test_overlapping_files_are_rejected(tmp_path: Path, raw: pd.DataFrame) -> None:
+    a = write_whitespace(raw, tmp_path / "a.txt")
+    b = write_whitespace(raw, tmp_path / "a-copy.txt")
+    # different names -> different periods: fine
+    _, _, s = build_steps([a, b], CONFIG, use_cache=False)
+    assert s.drivers == 4
+    c = write_whitespace(raw, tmp_path / f"{NAME}.txt")
+    d = tmp_path / "sub"
+    d.mkdir()
+    e = write_whitespace(raw, d / f"{NAME}.txt")
+    with pytest.raises(IngestError, match="the files overlap"):
+        build_steps([c, e], CONFIG, use_cache=False)

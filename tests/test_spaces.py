@@ -1,0 +1,123 @@
+"""The state and action vocabulary: encodings, class boundaries, sampling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from trafficval.config import SpacesConfig
+from trafficval.spaces import (
+    Action,
+    Distance,
+    LanePosition,
+    Motion,
+    StateSpace,
+    classify_action,
+    classify_distance,
+    classify_motion,
+    lane_position,
+    sample_acceleration,
+)
+
+CFG = SpacesConfig()
+
+
+@pytest.mark.parametrize("lane_pos, size", [(True, 177_147), (False, 59_049)])
+def test_decode_encode_is_identity_over_the_whole_space(lane_pos: bool, size: int) -> None:
+    space = StateSpace(SpacesConfig(lane_position=lane_pos))
+    assert space.size == size
+    ids = np.arange(space.size)
+    d, m, lp = space.decode(ids)
+    assert np.array_equal(space.encode(d, m, lp), ids)
+    # every class combination appears exactly once
+    assert len({tuple(r) for r in np.column_stack([d, m, lp])}) == size
+
+
+@given(
+    st.lists(st.integers(0, 2), min_size=5, max_size=5),
+    st.lists(st.integers(0, 2), min_size=5, max_size=5),
+    st.integers(0, 2),
+)
+def test_encode_decode_round_trip(d: list[int], m: list[int], lp: int) -> None:
+    space = StateSpace(CFG)
+    s = space.encode(np.array([d]), np.array([m]), np.array([lp]))
+    d2, m2, lp2 = space.decode(s)
+    assert d2.tolist() == [d] and m2.tolist() == [m] and lp2.tolist() == [lp]
+
+
+def test_state_id_digits_are_documented_mixed_radix() -> None:
+    space = StateSpace(CFG)
+    d = np.array([[Distance.CLOSE, Distance.NOMINAL, Distance.FAR, 0, 0]])
+    m = np.array([[Motion.STABLE, 0, 0, 0, Motion.DISTANCING]])
+    s = space.encode(d, m, np.array([LanePosition.RIGHTMOST]))
+    assert s[0] == (0 * 3 + 1) + (1 * 3 + 0) * 9 + (2 * 3) * 81 + 2 * 9**4 + 2 * 9**5
+    assert space.name(int(s[0])).startswith("front=close/stable front_left=nominal/approaching")
+    assert space.name(int(s[0])).endswith("lane=rightmost")
+
+
+def test_encode_rejects_bad_shapes_and_classes() -> None:
+    space = StateSpace(CFG)
+    with pytest.raises(ValueError, match="shape"):
+        space.encode(np.zeros((2, 4)), np.zeros((2, 4)), np.zeros(2))
+    with pytest.raises(ValueError, match="0..2"):
+        space.encode(np.full((1, 5), 3), np.zeros((1, 5)), np.zeros(1))
+    with pytest.raises(ValueError, match="state ids"):
+        space.decode(np.array([space.size]))
+
+
+def test_distance_class_boundaries() -> None:
+    gaps = np.array([0.0, 10.999, 11.0, 27.0, 27.001, 44.9, 45.0, 45.001, np.nan])
+    expected = [0, 0, 1, 1, 2, 2, 2, 2, 2]
+    assert classify_distance(gaps, CFG).tolist() == expected
+
+
+def test_motion_class_boundaries_and_invisible_neighbours() -> None:
+    c = np.array([0.2, 0.1, 0.0, -0.1, -0.11, 5.0, np.nan])
+    gap = np.array([5.0, 5.0, 5.0, 5.0, 5.0, 50.0, np.nan])
+    # beyond sight (50 m) or absent: distancing, like an absent vehicle
+    assert classify_motion(c, gap, CFG).tolist() == [0, 1, 1, 1, 2, 2, 2]
+
+
+def test_lane_position() -> None:
+    assert lane_position([1, 2, 3, 4, 5], CFG).tolist() == [0, 1, 1, 1, 2]
+
+
+def test_action_classification_table() -> None:
+    a = np.array([0.0, 0.249, 0.25, -0.25, 2.99, 3.0, -3.0, -10.0, 1.0, 1.0])
+    dl = np.array([0, 0, 0, 0, 0, 0, 0, 0, -1, 2])
+    expected = [
+        Action.MAINTAIN, Action.MAINTAIN, Action.ACCELERATE, Action.DECELERATE,
+        Action.ACCELERATE, Action.HARD_ACCELERATE, Action.HARD_DECELERATE,
+        Action.HARD_DECELERATE, Action.MOVE_LEFT, Action.MOVE_RIGHT,
+    ]  # fmt: skip
+    assert classify_action(a, dl, CFG).tolist() == [int(e) for e in expected]
+
+
+_LONGITUDINAL_ORDER = {
+    Action.HARD_DECELERATE: 0, Action.DECELERATE: 1, Action.MAINTAIN: 2,
+    Action.ACCELERATE: 3, Action.HARD_ACCELERATE: 4,
+}  # fmt: skip
+
+
+@given(st.lists(st.floats(-20, 20, allow_nan=False), min_size=2, max_size=50))
+def test_classification_is_monotone_in_acceleration(values: list[float]) -> None:
+    a = np.sort(np.array(values))
+    act = classify_action(a, np.zeros(a.size, dtype=int), CFG)
+    rank = [_LONGITUDINAL_ORDER[Action(int(x))] for x in act]
+    assert rank == sorted(rank)
+
+
+def test_sampled_accelerations_classify_back_to_their_action() -> None:
+    rng = np.random.default_rng(7)
+    actions = np.repeat(np.arange(5), 20_000)
+    acc = sample_acceleration(actions, rng, CFG)
+    back = classify_action(acc, np.zeros_like(actions), CFG)
+    # maintain N(0, 0.075) exceeds 0.25 with probability 2*(1-Phi(3.33)) = 0.00086
+    assert np.mean(back[actions == 0] == 0) > 0.998
+    for a in range(1, 5):
+        assert np.all(back[actions == a] == a)
+    assert np.all((acc[actions == 1] >= 0.5) & (acc[actions == 1] <= 2.5))
+    assert np.all(acc[actions == 4] <= -3.5)
+    assert np.all(sample_acceleration(np.array([5, 6]), rng, CFG) == 0.0)
