@@ -1,0 +1,569 @@
+r"""The Jaakkola, Singh & Jordan (1994) learner on a shared tabular space, updated lazily.
+
+The method
+----------
+At the start Q(s,a) = V(s) = 0 and π(·|s) is uniform. At each step t the learner is in state s,
+takes a ~ π(·|s) and receives R_t; R is the average reward so far; χ_t(s,a) (χ_t(s)) is 1 for
+the visited pair (state), else 0; K_t counts the visits, this one included; γ_t is the
+discount::
+
+    β_t(s,a) = (1 − χ_t(s,a)/K_t(s,a)) · γ_t · β_{t−1}(s,a) + χ_t(s,a)/K_t(s,a)
+    β_t(s)   = (1 − χ_t(s)/K_t(s))     · γ_t · β_{t−1}(s)   + χ_t(s)/K_t(s)
+    Q_t(s,a) = (1 − χ_t(s,a)/K_t(s,a)) · Q_{t−1}(s,a) + β_t(s,a) · (R_t − R)
+    V_t(s)   = (1 − χ_t(s)/K_t(s))     · V_{t−1}(s)   + β_t(s)   · (R_t − R)
+
+for every pair and state (unvisited pairs decay β by γ_t and still collect β·(R_t − R)); then
+π(a|s) ← (1 − ε)·π(a|s) + ε·π¹(a|s) with π¹ greedy in Q(s,·). γ starts in (0, 1) and is
+scheduled to converge to 1; 0 ≤ ε ≤ 1.
+
+Semantics implemented here: several traces, one shared table
+------------------------------------------------------------
+Training runs B parallel environments, each with ONE learner vehicle. They all feed one shared
+table (Q, V, visit counts K, policy π and the average reward R); each environment b keeps its
+own eligibility traces β_b(s,a) and β_b(s). At global step t the B traces each give
+(s_b, a_b, r_b) and :meth:`JaakkolaLearner.observe` does, in this order:
+
+1. R ← mean of all rewards observed so far, the B new ones included (shared).
+2. K(s,a) += #{b : (s_b, a_b) = (s, a)}; K(s) += #{b : s_b = s}.
+3. For each trace b and every pair:
+   β_b(s,a) ← (1 − χ_b(s,a)/K(s,a))·γ_t·β_b(s,a) + χ_b(s,a)/K(s,a), and β_b(s) likewise,
+   where χ_b is trace b's own visit indicator and K the shared count after step 2.
+4. Q(s,a) ← (1 − Σ_b χ_b(s,a)/K(s,a))·Q(s,a) + Σ_b β_b(s,a)·(r_b − R); V likewise with β_b(s).
+5. For each *distinct visited* state s: π(·|s) ← (1 − ε)·π(·|s) + ε·greedy(Q(s,·)), greedy being
+   uniform over the arg-max set (ties: within ``tie_tolerance · max(1, |max_a Q(s,a)|)``).
+
+With B = 1 this is literally the equations above. Two traces visiting the same pair in one step
+both count in K (so 1 − Σ_b χ_b/K ≥ 0 always) and both add their own β_b·(r_b − R).
+
+Only visited states get the policy update (step 5). The design's sentence can be read as
+updating π at every state after every step; we do not, because (i) π(·|s) is only *used* when s
+is visited (to sample the action there), so an unvisited state's policy matters only from its
+next visit on; (ii) updating every state at every step would make π(·|s) of a state that has
+never been seen converge to greedy in Q(s,·) = 0 + decaying traces, i.e. commit to a policy
+without any evidence from that state; (iii) it keeps the cost proportional to the states
+touched. A consequence: the policy of a state moves once per global step in which it is
+visited (not once per visiting trace), so ε is a per-visit step size.
+
+Lazy update (why it is O(touched) per step)
+-------------------------------------------
+Between two touches, a pair's β_b only decays, β_b(u) = β_b(t0)·Π_{v∈(t0,u]} γ_v, and its Q
+collects Σ_b β_b(u)·δ_b(u), δ_b(u) = r_b(u) − R(u). With the running scalars
+G(t) = Π_{u≤t} γ_u and W_b(t) = Σ_{u≤t} G(u)·δ_b(u) (one per trace), the value of an untouched
+pair at time t is
+
+    β_b(t) = b_b · G(t),    Q(t) = q̂ + Σ_b b_b · W_b(t),
+
+with the stored b_b = β_b(t0)/G(t0) and q̂ = Q(t0) − Σ_b b_b·W_b(t0) fixed at its last touch
+t0. When a state is visited, its A pairs and the state itself are materialised to t − 1 with
+these formulas, step t is applied literally, and (b, q̂) are stored again. All A pairs of a
+visited state must be current anyway (greedy needs Q(s,·) at step t), so the bookkeeping is per
+state: one "last touched" epoch per state serves its A pairs and the state value.
+
+G underflows over a long run (Σ ln γ_t ≈ −4,600 for the defaults over 10^6 steps), and long
+before it does, the cancellation in q̂ = Q − Σ b·W would destroy precision (b grows like 1/G
+while W stays O(|δ|/(1−γ))). We therefore keep G and W per *epoch*: when G drops below
+``rebase_threshold`` θ (default 0.5), the epoch is closed (its end values g_e = G, w_e = W are
+recorded), and a new one starts with G = 1, W = 0. Within an epoch b ≤ 1/(θ·γ), so the
+reconstruction loses at most a factor ~1/θ in relative precision (about 1 bit for θ = 0.5).
+A state last touched in epoch e0 is brought to the current epoch e by
+
+    q̂ ← q̂ + Σ_b b_b · M_b(e0),    b_b ← b_b · P(e0),
+
+where P(e0) = Π_{e0≤j<e} g_j and M_b(e0) = Σ_{e0≤k<e} (Π_{e0≤j<k} g_j)·w_{b,k} are kept for
+every live epoch and updated when an epoch closes, M(e0) += P(e0)·w_e, P(e0) *= g_e; this costs
+O(live epochs · B) per epoch closure and involves only factors ≤ 1, so no cancellation. Epochs
+whose P has underflowed to 0 (their traces are exactly 0 in floating point too) are frozen and
+skipped. :meth:`JaakkolaLearner.materialize` closes the current epoch and brings every state to
+it, after which the stored arrays *are* Q, V and β (O(S·A·B), done before saving and whenever a
+full array property is read).
+
+Per :meth:`JaakkolaLearner.observe` the work is O(U·(A+1)·B) for U ≤ B distinct visited states,
+independent of the table size. The equality with the literal O(|S||A|) update is pinned by
+``tests/test_jaakkola.py``.
+
+References
+----------
+.. [1] T. Jaakkola, S. P. Singh and M. I. Jordan, "Reinforcement learning algorithm for
+   partially observable Markov decision problems", in Advances in Neural Information
+   Processing Systems 7 (NIPS 1994), MIT Press, 1995, pp. 345-352.
+.. [2] S. P. Singh, T. Jaakkola and M. I. Jordan, "Learning without state-estimation in
+   partially observable Markovian decision processes", in Proc. 11th International Conference
+   on Machine Learning (ICML 1994), pp. 284-292.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["JaakkolaConfig", "JaakkolaLearner"]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+def _is_real(x: object) -> bool:
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
+
+
+@dataclass(frozen=True)
+class JaakkolaConfig:
+    r"""Hyper-parameters of the Jaakkola learner.
+
+    Parameters
+    ----------
+    gamma0 : float, default 0.9
+        Initial discount γ_1, in (0, 1). A decision step is 1 s, so 1/(1 − γ0) = 10 steps is an
+        initial credit horizon of about 10 s: long enough to connect an action with the gap and
+        speed changes it causes (a closing gap, a lane change completing, a collision a few
+        seconds later), short enough that the early, noisy average reward R does not dominate
+        the returns.
+    gamma_tau_steps : float, default 10_000
+        Time constant τ (in global steps) of the schedule
+
+            γ_t = 1 − (1 − γ0) · τ / (τ + t − 1),   t = 1, 2, …
+
+        so γ_1 = γ0 and γ_t → 1 as t → ∞ (the method requires γ to converge to 1, so that Q
+        becomes the undiscounted, average-reward-relative value). With the defaults γ is 0.95 at
+        t = 10^4, 0.991 at 10^5 and 0.999 at 10^6: training runs of 10^5–10^6 global steps end
+        with a horizon of 100–1,000 s, far beyond the interactions that matter in traffic,
+        while the discount has changed slowly enough for Q (an average over all visits) to
+        follow. ``math.inf`` gives a constant γ = γ0 (not the method; useful for analysis).
+    epsilon : float, default 0.02
+        Policy step ε in [0, 1]: at every visit π(·|s) moves a fraction ε toward the greedy
+        policy in Q(s,·). A state visited n times has moved 1 − (1 − ε)^n of the way: with
+        0.02, about 33 % after 20 visits, 87 % after 100, 98 % after 200. The method needs the
+        policy to change slowly relative to the Q estimates (Q(s,a) averages the returns of all
+        K(s,a) visits, noise ~ 1/√K), so that a few lucky returns do not make π deterministic
+        at a state; yet fast enough that frequently visited traffic states (thousands of
+        visits in a run) do converge. Values of 0.01–0.05 trade these; 0 freezes π (policy
+        evaluation only), 1 makes π greedy at once.
+    tie_tolerance : float, default 1e-12
+        Actions whose Q(s,a) is within ``tie_tolerance · max(1, |max_a Q(s,a)|)`` of the maximum
+        share the greedy mass equally. Relative above 1 so that the tolerance stays meaningful
+        for large rewards (the collision weight is 1000); tiny, so that only numerically equal
+        values (e.g. never-tried actions, Q exactly 0) tie. Must be ≥ 0 and finite.
+
+    Raises
+    ------
+    ValueError
+        If a setting is out of range; the message names the setting (``learner.<name>``).
+
+    References
+    ----------
+    .. [1] T. Jaakkola, S. P. Singh and M. I. Jordan, "Reinforcement learning algorithm for
+       partially observable Markov decision problems", NIPS 7, 1995, pp. 345-352.
+    """
+
+    gamma0: float = 0.9
+    gamma_tau_steps: float = 10_000.0
+    epsilon: float = 0.02
+    tie_tolerance: float = 1e-12
+
+    def __post_init__(self) -> None:
+        if not _is_real(self.gamma0) or not 0.0 < float(self.gamma0) < 1.0:
+            raise ValueError(f"learner.gamma0 must be in (0, 1), got {self.gamma0!r}")
+        tau = self.gamma_tau_steps
+        if not _is_real(tau) or math.isnan(float(tau)) or not float(tau) > 0.0:
+            raise ValueError(
+                f"learner.gamma_tau_steps must be > 0 (math.inf for a constant discount), "
+                f"got {tau!r}"
+            )
+        if not _is_real(self.epsilon) or not 0.0 <= float(self.epsilon) <= 1.0:
+            raise ValueError(f"learner.epsilon must be in [0, 1], got {self.epsilon!r}")
+        tol = self.tie_tolerance
+        if not _is_real(tol) or not math.isfinite(float(tol)) or float(tol) < 0.0:
+            raise ValueError(f"learner.tie_tolerance must be finite and >= 0, got {tol!r}")
+
+    def gamma(self, t: int) -> float:
+        """Discount γ_t of global step ``t`` (1-based): 1 − (1 − γ0)·τ/(τ + t − 1)."""
+        tau = float(self.gamma_tau_steps)
+        if math.isinf(tau):
+            return float(self.gamma0)
+        return 1.0 - (1.0 - float(self.gamma0)) * tau / (tau + (t - 1))
+
+
+def _readonly(x: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
+    v = x.view()
+    v.flags.writeable = False
+    return v
+
+
+class JaakkolaLearner:
+    r"""Jaakkola–Singh–Jordan learner: B traces feeding one shared table, updated lazily.
+
+    See the module docstring for the exact semantics and the lazy scheme.
+
+    Parameters
+    ----------
+    n_states : int
+        Number of states |S| (≥ 1).
+    n_actions : int
+        Number of actions |A| (≥ 1).
+    n_traces : int
+        Number B of parallel traces (environments, one learner vehicle each), ≥ 1.
+    config : JaakkolaConfig, optional
+        Hyper-parameters; defaults to ``JaakkolaConfig()``.
+    rebase_threshold : float, default 0.5
+        Numerical setting, no effect on the semantics: an epoch of the lazy bookkeeping is
+        closed when the within-epoch product of discounts drops below it, in (0, 1). Smaller
+        values mean fewer (cheap, O(live epochs·B)) closures but up to a factor 1/θ less
+        relative precision in the reconstructed Q and V.
+
+    Attributes
+    ----------
+    q, v, beta_sa, beta_s : numpy.ndarray
+        Read-only current Q (S×A), V (S), traces β_b(s,a) (B×S×A), β_b(s) (B×S); reading them
+        calls :meth:`materialize` (O(S·A·B)) if anything changed since the last call.
+    policy : numpy.ndarray
+        Read-only π (S×A).
+    visits, visits_sa : numpy.ndarray
+        Read-only visit counts K(s) (S) and K(s,a) (S×A), int64.
+        All array properties are read-only *views* of the live tables: copy them to keep a
+        snapshot.
+    average_reward : float
+        R, the mean of all rewards observed so far (0 before the first step).
+    t : int
+        Number of global steps done.
+
+    References
+    ----------
+    .. [1] T. Jaakkola, S. P. Singh and M. I. Jordan, "Reinforcement learning algorithm for
+       partially observable Markov decision problems", NIPS 7, 1995, pp. 345-352.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> learner = JaakkolaLearner(n_states=5, n_actions=3, n_traces=2)
+    >>> rng = np.random.default_rng(0)
+    >>> s = np.array([0, 4])
+    >>> a = learner.act(s, rng)
+    >>> learner.observe(s, a, np.array([1.0, -1.0]))
+    >>> learner.t, learner.visits[[0, 4]].tolist()
+    (1, [1, 1])
+    """
+
+    def __init__(
+        self,
+        n_states: int,
+        n_actions: int,
+        n_traces: int,
+        config: JaakkolaConfig | None = None,
+        *,
+        rebase_threshold: float = 0.5,
+    ) -> None:
+        for name, val in (("n_states", n_states), ("n_actions", n_actions), ("n_traces", n_traces)):
+            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {val!r}")
+        if not _is_real(rebase_threshold) or not 0.0 < float(rebase_threshold) < 1.0:
+            raise ValueError(f"rebase_threshold must be in (0, 1), got {rebase_threshold!r}")
+        self.config = config if config is not None else JaakkolaConfig()
+        if not isinstance(self.config, JaakkolaConfig):
+            raise TypeError(f"config must be a JaakkolaConfig, got {type(self.config).__name__}")
+        self.n_states = int(n_states)
+        self.n_actions = int(n_actions)
+        self.n_traces = int(n_traces)
+        self.rebase_threshold = float(rebase_threshold)
+        S, A, B = self.n_states, self.n_actions, self.n_traces
+        A1 = A + 1
+        # Column A of the (S, A+1) tables is the state value / state trace / K(s).
+        self._val = np.zeros((S, A1))  # q̂ (pairs) and v̂ (state), see module docstring
+        self._bh = np.zeros((S, A1, B))  # b = β/G, per pair/state and trace
+        self._bh2 = self._bh.reshape(S, A1 * B)  # 2-D view: faster fancy gather/scatter
+        self._k = np.zeros((S, A1), dtype=np.int64)
+        self._pi = np.full((S, A), 1.0 / A)
+        self._ep = np.zeros(S, dtype=np.intp)  # epoch of the last touch
+        self._P = np.ones(64)  # P(e0) for every epoch e0 ≤ current
+        self._M = np.zeros((64, B))  # M_b(e0)
+        self._e = 0  # current epoch
+        self._lo = 0  # first epoch whose P is not 0
+        self._G = 1.0  # Π γ within the current epoch
+        self._W = np.zeros(B)  # Σ G·δ_b within the current epoch
+        self._t = 0
+        self._rsum = 0.0
+        self._nr = 0
+        self._dirty = False
+        self._eps = float(self.config.epsilon)
+        self._tol = float(self.config.tie_tolerance)
+        self._bidx = np.arange(B, dtype=np.intp)
+        self._bidx2 = np.concatenate((self._bidx, self._bidx))
+
+    # ------------------------------------------------------------------ acting
+    def act(self, states: ArrayLike, rng: np.random.Generator) -> IntArray:
+        """Sample one action per state from π, by inverse CDF with one uniform per state.
+
+        Parameters
+        ----------
+        states : array_like of int, shape (n,)
+            States (any n ≥ 0, typically the B traces' current states).
+        rng : numpy.random.Generator
+            Source of the uniforms.
+
+        Returns
+        -------
+        numpy.ndarray of int64, shape (n,)
+            a_i ~ π(·|states_i); zero-probability actions are never drawn.
+        """
+        s = np.asarray(states)
+        if s.ndim != 1 or (s.size and s.dtype.kind not in "iu"):
+            raise ValueError(
+                f"states must be a 1-D integer array, got shape {s.shape} dtype {s.dtype}"
+            )
+        if s.size == 0:
+            return np.zeros(0, dtype=np.int64)
+        if s.min() < 0 or s.max() >= self.n_states:
+            raise ValueError(
+                f"states must be in [0, {self.n_states}), got values in [{s.min()}, {s.max()}]"
+            )
+        cdf = np.cumsum(self._pi[s], axis=1)
+        tot = cdf[:, -1]
+        u = rng.random(s.size) * tot
+        np.minimum(u, np.nextafter(tot, 0.0), out=u)  # u < total: trailing zeros unreachable
+        return (cdf[:, :-1] <= u[:, None]).sum(axis=1, dtype=np.int64)
+
+    # ---------------------------------------------------------------- learning
+    def _gamma(self, t: int) -> float:
+        return self.config.gamma(t)
+
+    def _close_epoch(self) -> None:
+        """Record the end of the current epoch (g = G, w = W) and start a new one."""
+        lo, e = self._lo, self._e
+        P = self._P[lo : e + 1]
+        self._M[lo : e + 1] += P[:, None] * self._W[None, :]
+        P *= self._G
+        # Epochs whose P underflowed to 0 are frozen (P is nondecreasing in the epoch index).
+        self._lo = lo + int(np.count_nonzero(P == 0.0))
+        e += 1
+        if e >= self._P.shape[0]:
+            cap = 2 * self._P.shape[0]
+            P2 = np.ones(cap)
+            P2[:e] = self._P[:e]
+            M2 = np.zeros((cap, self.n_traces))
+            M2[:e] = self._M[:e]
+            self._P, self._M = P2, M2
+        self._P[e] = 1.0
+        self._M[e] = 0.0
+        self._e = e
+        self._G = 1.0
+        self._W = np.zeros(self.n_traces)
+
+    def observe(self, states: ArrayLike, actions: ArrayLike, rewards: ArrayLike) -> None:
+        """Do global step t for all B traces (steps 1–5 of the module docstring), lazily.
+
+        Parameters
+        ----------
+        states, actions : array_like of int, shape (B,)
+            s_b and a_b of trace b (repeats across traces allowed).
+        rewards : array_like of float, shape (B,)
+            r_b, finite.
+
+        Notes
+        -----
+        Cost O(U·(A+1)·B) for U distinct states in ``states``, independent of |S|.
+        """
+        B, A, S = self.n_traces, self.n_actions, self.n_states
+        A1 = A + 1
+        s = np.asarray(states)
+        a = np.asarray(actions)
+        r = np.asarray(rewards, dtype=np.float64)
+        if s.shape != (B,) or a.shape != (B,) or r.shape != (B,):
+            raise ValueError(
+                f"states, actions and rewards must have shape ({B},), got "
+                f"{s.shape}, {a.shape}, {r.shape}"
+            )
+        if s.dtype.kind not in "iu" or a.dtype.kind not in "iu":
+            raise ValueError(f"states and actions must be integer arrays, got {s.dtype}, {a.dtype}")
+        rsum = float(r.sum())
+        if not math.isfinite(rsum):
+            raise ValueError("rewards must be finite")
+        if a.min() < 0 or a.max() >= A:
+            raise ValueError(f"actions must be in [0, {A}), got values in [{a.min()}, {a.max()}]")
+
+        # distinct visited states (sorted) and each trace's index among them
+        if B == 1:
+            us = s.astype(np.intp)
+            inv = np.zeros(1, dtype=np.intp)
+        else:
+            order = np.argsort(s, kind="stable")
+            ss = s[order]
+            new = np.empty(B, dtype=bool)
+            new[0] = True
+            np.not_equal(ss[1:], ss[:-1], out=new[1:])
+            us = ss[new].astype(np.intp, copy=False)
+            inv = np.empty(B, dtype=np.intp)
+            inv[order] = np.cumsum(new) - 1
+        if us[0] < 0 or us[-1] >= S:
+            raise ValueError(f"states must be in [0, {S}), got values in [{s.min()}, {s.max()}]")
+        n = us.shape[0]
+
+        # 1. average reward
+        t = self._t + 1
+        gamma = self._gamma(t)
+        self._rsum += rsum
+        self._nr += B
+        R = self._rsum / self._nr
+        delta = r - R
+
+        # 2. counts; c_b(x) = χ_b(x)/K(x) as a flat (n·(A+1)·B) array, Σ_b c_b(x) per x
+        base = inv * A1
+        idx2 = np.concatenate((base + a, base + A))  # flat (n, A+1) index of the 2B visits
+        kblk = self._k[us]
+        kflat = kblk.reshape(-1)
+        kflat += np.bincount(idx2, minlength=n * A1)
+        cval = 1.0 / kflat[idx2]
+        csum = np.bincount(idx2, weights=cval, minlength=n * A1).reshape(n, A1)
+        c = np.zeros(n * A1 * B)
+        c[idx2 * B + self._bidx2] = cval
+        c = c.reshape(n, A1, B)
+
+        # materialise the touched states' pairs and state values to t − 1
+        ep = self._ep[us]
+        Pu = self._P[ep]
+        Z = self._M[ep]
+        Z += Pu[:, None] * self._W[None, :]
+        bh = self._bh2[us].reshape(n, A1, B)
+        q = self._val[us]
+        q += np.matmul(bh, Z[:, :, None])[:, :, 0]  # Q(t−1), V(t−1)
+        bh *= (Pu * self._G)[:, None, None]  # β(t−1)
+
+        # 3. traces: β ← (1 − c)·γ·β + c
+        bh *= gamma
+        bh += c * (1.0 - bh)
+        # 4. values: Q ← (1 − Σ_b c_b)·Q + Σ_b β_b·δ_b
+        q *= 1.0 - csum
+        q += bh @ delta
+
+        # 5. policy at the distinct visited states, from Q(s,·) at step t
+        qa = q[:, :A]
+        mx = qa.max(axis=1)
+        ties = qa >= (mx - self._tol * np.maximum(1.0, np.abs(mx)))[:, None]
+        greedy = ties / ties.sum(axis=1, keepdims=True)
+        eps = self._eps
+        self._pi[us] = (1.0 - eps) * self._pi[us] + eps * greedy
+
+        # store back in the scaled form of the current epoch
+        G1 = self._G * gamma
+        W1 = self._W + G1 * delta
+        bh *= 1.0 / G1
+        q -= bh @ W1
+        self._bh2[us] = bh.reshape(n, A1 * B)
+        self._val[us] = q
+        self._k[us] = kblk
+        self._ep[us] = self._e
+        self._G = G1
+        self._W = W1
+        self._t = t
+        self._dirty = True
+        if G1 < self.rebase_threshold:
+            self._close_epoch()
+
+    def materialize(self) -> None:
+        """Bring every stored pair and state to the current step (O(S·(A+1)·B)).
+
+        Closes the current epoch and converts every state to the new one, in which G = 1 and
+        W = 0, so that the stored arrays are exactly Q, V and β. Cheap if nothing changed.
+        """
+        if not self._dirty:
+            return
+        self._close_epoch()
+        ep = self._ep
+        Pe = self._P[ep]
+        Me = self._M[ep]  # (S, B)
+        # chunk over states to bound temporaries
+        S = self.n_states
+        step = 1 << 14
+        for i in range(0, S, step):
+            sl = slice(i, min(S, i + step))
+            bh = self._bh[sl]
+            self._val[sl] += np.matmul(bh, Me[sl, :, None])[:, :, 0]
+            bh *= Pe[sl, None, None]
+        # restart the epoch bookkeeping: everything is now in epoch 0 with G = 1, W = 0
+        self._ep[:] = 0
+        self._P = np.ones(64)
+        self._M = np.zeros((64, self.n_traces))
+        self._e = 0
+        self._lo = 0
+        self._G = 1.0
+        self._W = np.zeros(self.n_traces)
+        self._dirty = False
+
+    # ------------------------------------------------------------- read access
+    @property
+    def q(self) -> FloatArray:
+        """Q(s,a), shape (S, A), read-only (materialises first)."""
+        self.materialize()
+        return _readonly(self._val[:, : self.n_actions])
+
+    @property
+    def v(self) -> FloatArray:
+        """V(s), shape (S,), read-only (materialises first)."""
+        self.materialize()
+        return _readonly(self._val[:, self.n_actions])
+
+    @property
+    def beta_sa(self) -> FloatArray:
+        """β_b(s,a), shape (B, S, A), read-only view (materialises first)."""
+        self.materialize()
+        return _readonly(self._bh[:, : self.n_actions, :].transpose(2, 0, 1))
+
+    @property
+    def beta_s(self) -> FloatArray:
+        """β_b(s), shape (B, S), read-only view (materialises first)."""
+        self.materialize()
+        return _readonly(self._bh[:, self.n_actions, :].T)
+
+    @property
+    def policy(self) -> FloatArray:
+        """π(a|s), shape (S, A), read-only (always current)."""
+        return _readonly(self._pi)
+
+    @property
+    def visits(self) -> IntArray:
+        """K(s), shape (S,), int64, read-only."""
+        return _readonly(self._k[:, self.n_actions])
+
+    @property
+    def visits_sa(self) -> IntArray:
+        """K(s,a), shape (S, A), int64, read-only."""
+        return _readonly(self._k[:, : self.n_actions])
+
+    @property
+    def average_reward(self) -> float:
+        """R: mean of all rewards observed so far (0.0 before the first step)."""
+        return self._rsum / self._nr if self._nr else 0.0
+
+    @property
+    def t(self) -> int:
+        """Number of global steps done."""
+        return self._t
+
+    def policy_entropy(self, states: ArrayLike | None = None) -> float:
+        """Mean entropy (nats) of π(·|s) over the visited states, or over ``states``.
+
+        Parameters
+        ----------
+        states : array_like of int, optional
+            States to average over (repeats count). Default: every state with K(s) > 0; if none
+            has been visited yet, every state (all uniform, so the result is ln A).
+
+        Returns
+        -------
+        float
+            Mean of −Σ_a π(a|s) ln π(a|s) (0 ln 0 = 0); nan for an empty ``states``.
+        """
+        if states is None:
+            idx = np.flatnonzero(self._k[:, self.n_actions] > 0)
+            if idx.size == 0:
+                idx = np.arange(self.n_states)
+        else:
+            idx = np.asarray(states, dtype=np.intp).reshape(-1)
+            if idx.size == 0:
+                return float("nan")
+        p = self._pi[idx]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            h = -np.where(p > 0.0, p * np.log(p), 0.0).sum(axis=1)
+        return float(h.mean())
