@@ -1,0 +1,442 @@
+"""Exact one-sample Kolmogorov–Smirnov tests against a discrete (step-CDF) null.
+
+The validation pipeline compares millions of small samples of discrete actions with a
+model policy, so the p-values must be exact (the continuous-null formulas of
+``scipy.stats.kstest`` are wrong for step CDFs), accurate in relative terms when tiny,
+and cheap enough to run in bulk.  One vectorised implementation serves both the
+scalar and the batch entry points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+from numpy.typing import ArrayLike, NDArray
+from scipy import special
+
+__all__ = [
+    "PMF_SUM_TOL",
+    "TOL",
+    "DiscreteKSBatchResult",
+    "DiscreteKSResult",
+    "discrete_ks",
+    "discrete_ks_batch",
+]
+
+#: A path reaches a threshold ``t`` when its deviation is ``>= t - TOL``.  Ties between the
+#: observed statistic and attainable values are the rule with discrete data, and the two
+#: sides of a tie differ only by float rounding, so they must be compared with slack.
+TOL = 1e-9
+#: Largest accepted ``|sum(pmf) - 1|``; enough for pmfs printed with six decimals.
+PMF_SUM_TOL = 1e-6
+
+Alternative = Literal["two-sided", "greater", "less"]
+Method = Literal["exact", "conover"]
+_ALTERNATIVES = ("two-sided", "greater", "less")
+_METHODS = ("exact", "conover")
+_LOG_TINY = float(np.log(1e-300))  # stands in for log(0): keeps products free of 0 * inf
+_BUDGET = 1 << 18  # float64 elements per transition work array (2 MiB, cache sized)
+_MAX_ROWS = 4096
+
+
+@dataclass(frozen=True)
+class DiscreteKSResult:
+    """Result of :func:`discrete_ks`; ``pvalue`` refers to ``alternative`` and ``method``."""
+
+    statistic: float
+    statistic_plus: float
+    statistic_minus: float
+    pvalue: float
+    n: int
+    method: str
+    alternative: str
+
+
+@dataclass(frozen=True, eq=False)
+class DiscreteKSBatchResult:
+    """Result of :func:`discrete_ks_batch`: one entry per test, arrays are read-only."""
+
+    statistic: NDArray[np.float64]
+    statistic_plus: NDArray[np.float64]
+    statistic_minus: NDArray[np.float64]
+    pvalue: NDArray[np.float64]
+    n: NDArray[np.int64]
+    method: str
+    alternative: str
+
+
+def discrete_ks(
+    counts: ArrayLike,
+    pmf: ArrayLike,
+    *,
+    alternative: Alternative = "two-sided",
+    method: Method = "exact",
+) -> DiscreteKSResult:
+    """Exact Kolmogorov–Smirnov test of category counts against a discrete null.
+
+    Parameters
+    ----------
+    counts : array_like of int, shape (K,)
+        Observed counts of ``K >= 2`` ordered categories; ``n = sum(counts) >= 1``.
+    pmf : array_like of float, shape (K,)
+        Hypothesised probabilities; non-negative, summing to 1 within ``PMF_SUM_TOL``.
+    alternative : {"two-sided", "greater", "less"}
+        ``"greater"`` tests with ``D+ = max(0, max(S - H))`` (empirical CDF ``S`` above the
+        null CDF ``H``), ``"less"`` with ``D- = max(0, max(H - S))``, ``"two-sided"`` with
+        ``D = max(D+, D-)``.
+    method : {"exact", "conover"}
+        ``"exact"`` gives ``P(D >= d)`` (or the one-sided analogue).  ``"conover"`` gives
+        Conover's two-sided value ``min(1, P(D+ >= d) + P(D- >= d))`` at the common observed
+        ``d``; for one-sided alternatives it equals the exact value.
+
+    Returns
+    -------
+    DiscreteKSResult
+        ``statistic`` (D), ``statistic_plus``, ``statistic_minus``, ``pvalue``, ``n``,
+        ``method`` and ``alternative``.
+
+    Raises
+    ------
+    ValueError
+        On malformed input (shape, non-integer/negative/non-finite counts, ``n = 0``,
+        invalid pmf) or an unknown ``alternative`` or ``method``.
+
+    Notes
+    -----
+    Under the null the counts are multinomial.  Given the cumulative count ``m_k`` after
+    category ``k``, the next count is ``Binomial(n - m_k, p_{k+1} / (1 - H_k))``, so the
+    tail probability follows from a recursion over categories whose state is ``m_k``
+    (Conover 1972; Gleser 1985).  The state is restricted to the band of ``m_k`` whose
+    deviation ``|m_k / n - H_k|`` has not reached the observed statistic (reaching means
+    ``>= d - TOL``), and the mass leaving the band is absorbed at its first crossing.  The
+    p-value is the sum of the absorbed masses: every term is positive, so tiny p-values
+    keep full relative accuracy instead of drowning in ``1 - P(inside)`` cancellation.
+    Band exits are binomial tails, obtained from one incomplete-beta value per step plus
+    a cumulative sum of positive recurrence terms.  Cost per test is about
+    ``K * (2 d n)^2`` operations, with memory bounded for ``n`` in the tens of thousands.
+
+    The statistic uses the pmf as given, the null distribution its normalised version.
+    A statistic of at most ``TOL`` has p-value 1: every path reaches it at the last
+    support point, where the deviation is 0.
+
+    R dgof 1.5.1 (``ks.test(exact=TRUE)``, Arnold & Emerson 2011) is numerically unstable
+    from about ``n = 27`` and returns wrong one-sided (Conover) values on the shared
+    reference cases; ``scipy.stats.kstest`` assumes a continuous null and computes a
+    different statistic.  This implementation matches exact enumeration of all outcomes.
+
+    References
+    ----------
+    .. [1] Conover, W. J. (1972). A Kolmogorov goodness-of-fit test for discontinuous
+       distributions. JASA 67(339):591–596.
+    .. [2] Gleser, L. J. (1985). Exact power of goodness-of-fit tests of Kolmogorov type
+       for discontinuous distributions. JASA 80(392):954–958.
+    .. [3] Arnold, T. B. & Emerson, J. W. (2011). Nonparametric goodness-of-fit tests for
+       discrete null distributions. The R Journal 3(2):34–39.
+
+    Examples
+    --------
+    Three draws, all in the first of three equally likely categories:
+
+    >>> res = discrete_ks([3, 0, 0], [1/3, 1/3, 1/3])
+    >>> round(res.statistic, 6), round(res.pvalue, 6)  # 2/27
+    (0.666667, 0.074074)
+    >>> round(discrete_ks([3, 0, 0], [1/3, 1/3, 1/3], alternative="greater").pvalue, 6)
+    0.037037
+    """
+    arr = _as_float_array(counts, "counts")
+    parr = _as_float_array(pmf, "pmf")
+    if arr.ndim != 1 or parr.ndim != 1:
+        raise ValueError(
+            f"counts and pmf must be 1-D, got shapes {arr.shape} and {parr.shape};"
+            " use discrete_ks_batch for several tests"
+        )
+    res = discrete_ks_batch(arr[None, :], parr, alternative=alternative, method=method)
+    return DiscreteKSResult(
+        statistic=float(res.statistic[0]),
+        statistic_plus=float(res.statistic_plus[0]),
+        statistic_minus=float(res.statistic_minus[0]),
+        pvalue=float(res.pvalue[0]),
+        n=int(res.n[0]),
+        method=method,
+        alternative=alternative,
+    )
+
+
+def discrete_ks_batch(
+    counts: ArrayLike,
+    pmf: ArrayLike,
+    *,
+    alternative: Alternative = "two-sided",
+    method: Method = "exact",
+) -> DiscreteKSBatchResult:
+    """Vectorised :func:`discrete_ks` over many tests.
+
+    Parameters
+    ----------
+    counts : array_like of int, shape (T, K)
+        One row of category counts per test; every row needs ``n >= 1``.
+    pmf : array_like of float, shape (T, K) or (K,)
+        Null pmf per test, or one pmf shared by all tests.
+    alternative, method
+        As in :func:`discrete_ks`.
+
+    Returns
+    -------
+    DiscreteKSBatchResult
+        Arrays of shape (T,) for ``statistic``, ``statistic_plus``, ``statistic_minus``,
+        ``pvalue`` and ``n``.
+
+    Notes
+    -----
+    Tests are grouped by the width of their band of allowed states (not by ``n``, which is
+    a per-row parameter of the recursion), so one pass of array operations per category
+    serves thousands of tests with little padding; Python loops run only over categories
+    and groups.
+    """
+    if alternative not in _ALTERNATIVES:
+        raise ValueError(f"alternative must be one of {_ALTERNATIVES}, got {alternative!r}")
+    if method not in _METHODS:
+        raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
+    c, p = _validate(counts, pmf)
+    cum = np.cumsum(c, axis=1)
+    n = cum[:, -1]
+    h = np.cumsum(p, axis=1)
+    dev = cum / n[:, None] - h
+    d_plus = np.maximum(dev.max(axis=1), 0.0)
+    d_minus = np.maximum((-dev).max(axis=1), 0.0)
+    d = np.maximum(d_plus, d_minus)
+    t = c.shape[0]
+    yes, no = np.ones(t, dtype=bool), np.zeros(t, dtype=bool)
+    if alternative == "greater":
+        pval = _tail_prob(n, p, d_plus, yes, no)
+    elif alternative == "less":
+        pval = _tail_prob(n, p, d_minus, no, yes)
+    elif method == "exact":
+        pval = _tail_prob(n, p, d, yes, yes)
+    else:  # both one-sided tails at the common D in a single pass
+        both = _tail_prob(
+            np.concatenate([n, n]),
+            np.concatenate([p, p]),
+            np.concatenate([d, d]),
+            np.concatenate([yes, no]),
+            np.concatenate([no, yes]),
+        )
+        pval = np.minimum(both[:t] + both[t:], 1.0)
+    n = n.astype(np.int64)
+    for a in (d, d_plus, d_minus, pval, n):
+        a.flags.writeable = False
+    return DiscreteKSBatchResult(d, d_plus, d_minus, pval, n, method, alternative)
+
+
+def _as_float_array(x: ArrayLike, name: str) -> NDArray[np.float64]:
+    """Convert to float64, turning conversion failures into the promised ValueError."""
+    arr = np.asarray(x)
+    if arr.dtype.kind not in "biuf":
+        raise ValueError(f"{name} must be numeric, got dtype {arr.dtype}")
+    return arr.astype(np.float64)
+
+
+def _validate(counts: ArrayLike, pmf: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Check inputs up front, so that the recursion can assume well-formed rows."""
+    c = _as_float_array(counts, "counts")
+    p = _as_float_array(pmf, "pmf")
+    if c.ndim != 2:
+        raise ValueError(f"counts must have shape (T, K), got {c.shape}")
+    t, k = c.shape
+    if k < 2:
+        raise ValueError(f"need K >= 2 categories, got K = {k}")
+    if p.ndim == 1:
+        p = np.broadcast_to(p, (t, p.shape[0]))
+    if p.ndim != 2 or p.shape != (t, k):
+        raise ValueError(f"pmf must have shape ({k},) or ({t}, {k}), got {p.shape}")
+    if not np.isfinite(c).all():
+        raise ValueError("counts must be finite (no NaN or inf)")
+    if (c < 0).any():
+        raise ValueError("counts must be non-negative")
+    if (c != np.round(c)).any():
+        raise ValueError("counts must be integers")
+    if not np.isfinite(p).all():
+        raise ValueError("pmf must be finite (no NaN or inf)")
+    if (p < 0).any():
+        raise ValueError("pmf must be non-negative")
+    bad_sum = np.abs(p.sum(axis=1) - 1.0) > PMF_SUM_TOL
+    if bad_sum.any():
+        i = int(np.argmax(bad_sum))
+        raise ValueError(
+            f"pmf must sum to 1 within {PMF_SUM_TOL:g}; row {i} sums to {p[i].sum()!r}"
+        )
+    ci = c.astype(np.int64)
+    zero = ci.sum(axis=1) == 0
+    if zero.any():
+        raise ValueError(f"every test needs n = sum(counts) >= 1; row {int(np.argmax(zero))} is 0")
+    return ci, np.ascontiguousarray(p)
+
+
+def _tail_prob(
+    n: NDArray[np.int64],
+    pmf: NDArray[np.float64],
+    d: NDArray[np.float64],
+    upper: NDArray[np.bool_],
+    lower: NDArray[np.bool_],
+) -> NDArray[np.float64]:
+    """P(some interior deviation reaches ``d``) per row, for the boundaries switched on."""
+    out = np.ones(pmf.shape[0])
+    h_last = pmf.sum(axis=1)
+    thr = d - TOL
+    # The last support point has deviation 1 - H_K (0 up to rounding): if it reaches the
+    # threshold, so does every path.
+    trivial = (d <= TOL) | (upper & (1.0 - h_last >= thr)) | (lower & (h_last - 1.0 >= thr))
+    rows = np.flatnonzero(~trivial)
+    if rows.size == 0:
+        return out
+    n, pmf, thr = n[rows], pmf[rows], thr[rows, None]
+    upper, lower = upper[rows], lower[rows]
+    nc = n[:, None]
+    nf = nc.astype(np.float64)
+    h = np.cumsum(pmf, axis=1)[:, :-1]
+    # First state reaching the upper boundary / last reaching the lower one, per step; the
+    # float guesses are corrected with the exact comparison used for the statistic.
+    hi = np.ceil(nf * (h + thr)).astype(np.int64)
+    hi = np.where((hi - 1) / nf - h >= thr, hi - 1, hi)
+    hi = np.where(hi / nf - h < thr, hi + 1, hi)
+    hi = np.where(upper[:, None], np.clip(hi, 0, nc + 1), nc + 1)
+    lo = np.floor(nf * (h - thr)).astype(np.int64)
+    lo = np.where(h - (lo + 1) / nf >= thr, lo + 1, lo)
+    lo = np.where(h - lo / nf < thr, lo - 1, lo)
+    lo = np.where(lower[:, None], np.clip(lo, -1, nc), -1)
+    # Binomial view (band exits): q = p_k / P(category >= k), with 1 - q from the tail sums
+    # so that it stays accurate when q is close to 1.  Poisson view (moving the surviving
+    # mass): independent Poisson(n p_k) counts conditioned on their total being n.
+    tail = np.cumsum(pmf[:, ::-1], axis=1)[:, ::-1]
+    scale = nf / tail[:, :1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = np.where(tail[:, :-1] > 0, pmf[:, :-1] / tail[:, :-1], 0.0).clip(0.0, 1.0)
+        q1 = np.where(tail[:, :-1] > 0, tail[:, 1:] / tail[:, :-1], 1.0).clip(0.0, 1.0)
+        lam, rest = scale * pmf[:, :-1], scale * tail[:, :-1]
+        par = np.stack([q, q1, *(np.maximum(np.log(v), _LOG_TINY) for v in (q, q1, lam, rest))])
+    par = np.concatenate([par, lam[None], rest[None]])
+    wgrp = np.maximum(np.clip(hi - lo - 1, 0, None).max(axis=1), 1)
+    # Bucket wide bands (<= 12.5 % padding) to bound the number of groups; keep one-sided
+    # rows apart so that their blocks skip the other boundary's work.
+    step = np.left_shift(1, np.maximum(np.floor(np.log2(wgrp)).astype(np.int64) - 3, 0))
+    wgrp = -(-wgrp // step) * step
+    nmax, wmax = int(n.max()), int(wgrp.max())
+    off = nmax + 2 * wmax + 4
+    lfx = np.full(2 * off + nmax + 1, np.inf)  # log x! at off + x, +inf where x < 0
+    lfx[off : off + nmax + 1] = special.gammaln(np.arange(nmax + 1, dtype=np.float64) + 1.0)
+    lfp = np.where(np.isinf(lfx), 0.0, lfx)  # the same, finite, for terms with a plus sign
+    tables = (lfx, lfp, off)
+    res = np.empty(rows.size)
+    key = wgrp * 4 + upper * 2 + lower
+    order = np.argsort(key, kind="stable")
+    for grp in np.split(order, np.flatnonzero(np.diff(key[order])) + 1):
+        w = int(wgrp[grp[0]])
+        size = int(np.clip(_BUDGET // (w * w), 1, _MAX_ROWS))
+        for s0 in range(0, grp.size, size):
+            b = grp[s0 : s0 + size]
+            res[b] = _absorbed(n[b], par[:, b], lo[b], hi[b], w, tables)
+    out[rows] = np.clip(res, 0.0, 1.0)
+    return out
+
+
+def _absorbed(
+    n: NDArray[np.int64],
+    par: NDArray[np.float64],
+    lo: NDArray[np.int64],
+    hi: NDArray[np.int64],
+    w: int,
+    tables: tuple[NDArray[np.float64], NDArray[np.float64], int],
+) -> NDArray[np.float64]:
+    """Run the banded recursion for one block of rows whose bands are at most ``w`` wide.
+
+    Column ``i`` of row ``t`` stands for the state ``m = base[t] + i``.  The surviving mass
+    is kept as the Poisson-process probability ``f(m)`` because a Poisson step is a
+    convolution with one kernel per row, which a sliding-window view turns into a batched
+    matrix product with no per-entry arithmetic; the multinomial mass is
+    ``f(m) Pois(n - m; rest) / Pois(n; n)``.  ``lfx`` holds ``log x!`` at ``off + x`` and
+    ``+inf`` for ``x < 0``, so impossible moves get probability 0 without masks (``lfp``
+    is its finite twin for factorials with a plus sign); garbage in padded columns stays
+    finite and meets zero mass.
+    """
+    lfx, lfp, off = tables
+    t, steps = lo.shape
+    q, q1, lq, l1q, llam, lrest, lam, rest = par
+    cols = np.arange(w)
+    rows = np.arange(t)
+    nc = n[:, None]
+    lpn = n * np.log(n) - n - lfx[off + n]  # log Pois(n; n)
+    f = np.zeros((t, w))
+    f[:, 0] = 1.0
+    base = np.zeros(t, dtype=np.int64)
+    width = np.ones(t, dtype=np.int64)
+    absorbed = np.zeros(t)
+    for s in range(steps):
+        live = np.flatnonzero(f.any(axis=0))
+        if live.size == 0:
+            break
+        i0, i1 = int(live[0]), int(live[-1]) + 1
+        m = base[:, None] + cols[i0:i1]
+        lqs, l1qs, his, los = lq[:, s, None], l1q[:, s, None], hi[:, s, None], lo[:, s, None]
+        r = nc - m
+        ms = f[:, i0:i1] * np.exp(
+            r * lrest[:, s, None] - (rest[:, s] + lpn)[:, None] - lfx[off + r]
+        )
+        tails = np.zeros_like(ms)
+        up = his[:, 0] <= n
+        if up.any():
+            # U(m) = P(m + X >= hi) grows with m by (1 - q) b(hi - m - 1; n - m - 1, q).
+            a = np.where(up, np.maximum(his[:, 0] - m[:, 0], 1), 1)
+            u0 = special.betainc(a, np.where(up, n - his[:, 0] + 1, 1), q[:, s]) * up
+            x = his - m - 1
+            inc = (
+                lfp[off + r - 1]
+                - lfx[off + x]
+                - lfx[off + nc - his]
+                + x * lqs
+                + (nc - his + 1) * l1qs
+            )
+            inc = np.exp(np.minimum(inc, 0.0)) * up[:, None]
+            tails[:, 0] += u0
+            tails[:, 1:] += u0[:, None] + np.cumsum(inc[:, :-1], axis=1)
+        if (los >= m[:, :1]).any():
+            # L(m) = P(m + X <= lo) grows as m falls by (1 - q) b(lo - m + 1; n - m, q),
+            # starting from the top live state of each row.
+            itop = np.clip(width - 1 - i0, 0, i1 - i0 - 1)
+            mt = m[rows, itop]
+            jj, rr = los[:, 0] - mt, n - mt
+            mid = (jj >= 0) & (jj < rr)
+            lt = special.betainc(np.where(mid, rr - jj, 1), np.where(mid, jj + 1, 1), q1[:, s])
+            lt = np.where(mid, lt, (jj >= rr).astype(np.float64))
+            x = los - m + 1
+            inc = (
+                lfp[off + r] - lfx[off + x] - lfx[off + nc - los - 1] + x * lqs + (nc - los) * l1qs
+            )
+            inc = np.exp(np.minimum(inc, 0.0)) * (cols[i0:i1] <= itop[:, None] + i0)
+            cl = np.cumsum(inc[:, ::-1], axis=1)[:, ::-1]
+            tails[:, -1] += lt
+            tails[:, :-1] += lt[:, None] + cl[:, 1:]
+        absorbed += np.einsum("ij,ij->i", ms, tails)
+        # Poisson step into the next band: new[j] = sum_i f[i] Pois(shift + j - i; lam), for
+        # j < tw and i0 <= i < i1, i.e. kernel offsets y = j - i in [1 - i1, tw - 1 - i0].
+        nbase = los[:, 0] + 1
+        nwidth = np.clip(his[:, 0] - nbase, 0, w)
+        tw = int(nwidth.max())
+        if tw == 0:
+            break
+        shift = nbase - base
+        ya = max(1 - i1, -int(shift.max()))  # below ya every kernel entry is 0
+        kern = np.zeros((t, tw + i1 - i0 - 1))
+        x = shift[:, None] + np.arange(ya, tw - i0)
+        kern[:, ya + i1 - 1 :] = np.exp(x * llam[:, s, None] - lam[:, s, None] - lfx[off + x])
+        view = sliding_window_view(kern, tw, axis=1)[:, ::-1, :]  # view[t, i - i0, j]
+        new = np.zeros((t, w))
+        chunk = max(1, _BUDGET // (t * tw))
+        for c0 in range(0, i1 - i0, chunk):
+            c1 = min(c0 + chunk, i1 - i0)
+            new[:, :tw] += np.matmul(f[:, None, i0 + c0 : i0 + c1], view[:, c0:c1])[:, 0, :]
+        new *= cols < nwidth[:, None]
+        f, base, width = new, nbase, nwidth
+    return absorbed
