@@ -72,14 +72,16 @@ def provenance(**extra: Any) -> dict[str, Any]:
     }
 
 
-def write_parquet(df: pd.DataFrame, path: str | Path, metadata: Mapping[str, Any]) -> None:
+def write_parquet(
+    df: pd.DataFrame, path: str | Path, metadata: Mapping[str, Any], *, compression: str = "zstd"
+) -> None:
     """Write ``df`` atomically with ``metadata`` (JSON) in the file's key-value metadata."""
     table = pa.Table.from_pandas(df, preserve_index=False)
     meta = dict(table.schema.metadata or {})
     meta[METADATA_KEY] = json.dumps(metadata, sort_keys=True, default=str).encode()
     table = table.replace_schema_metadata(meta)
     with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, compression="zstd")
+        pq.write_table(table, tmp, compression=compression)
 
 
 def read_parquet(path: str | Path) -> tuple[pd.DataFrame, dict[str, Any]]:

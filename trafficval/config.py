@@ -146,12 +146,18 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class ValidateConfig:
-    """The per-driver, per-state comparison of the paper."""
+    """The per-driver, per-state comparison of the paper (see :mod:`trafficval.validate`).
+
+    ``floor_driver``: floor the driver's empirical distribution too before the KS
+    statistic is taken (the paper's procedure); ``False`` gives the textbook test,
+    whose statistic comes from the raw counts.
+    """
 
     method: str = "conover"
     alpha: float = 0.05
     n_limits: tuple[int, ...] = (1, 3, 5)
     floor: float = 0.01
+    floor_driver: bool = True
 
     def __post_init__(self) -> None:
         if self.method not in ("conover", "exact"):
@@ -210,7 +216,7 @@ def _section_types() -> dict[str, type]:
     out: dict[str, type] = {}
     for f in fields(Config):
         t = hints[f.name]
-        out[f.name] = type(f.default_factory()) if t is Any else t  # type: ignore[misc]
+        out[f.name] = type(f.default_factory()) if t is Any else t  # type: ignore[misc,operator]
     return out
 
 
@@ -272,16 +278,16 @@ def load_config(
     ``command line``).
     """
     types = _section_types()
-    layers: list[tuple[str, Mapping[str, Mapping[str, Any]]]] = []
+    layers: list[tuple[str, Mapping[str, Any]]] = []
     if path is not None:
         p = Path(path)
         try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
+            file_data = tomllib.loads(p.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise ConfigError(f"{p}: settings file not found") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{p}: not valid TOML ({exc})") from None
-        layers.append((str(p), data))
+        layers.append((str(p), file_data))
     if values:
         layers.append(("command line", values))
     if overrides:

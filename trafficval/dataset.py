@@ -16,6 +16,7 @@ import json
 import os
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -79,8 +80,13 @@ def load_frames(
     location: str,
     cache_dir: Path | None,
     digest: str | None = None,
+    writer: Executor | None = None,
 ) -> tuple[pd.DataFrame, ReadStats, bool]:
-    """Frame table of one file, from the cache when its content was seen before."""
+    """Frame table of one file, from the cache when its content was seen before.
+
+    With ``writer``, a new cache entry is written in that executor (the Parquet
+    writer releases the GIL, so it overlaps the decision-step computation).
+    """
     p = Path(path)
     digest = digest or file_sha256(p)
     cached = None
@@ -95,7 +101,11 @@ def load_frames(
                 cached.unlink(missing_ok=True)  # a damaged cache entry is just recomputed
     frames, stats = read_source(p, location=location)
     if cached is not None:
-        write_parquet(frames, cached, {"read_stats": asdict(stats), "sha256": digest})
+        meta = {"read_stats": asdict(stats), "sha256": digest}
+        if writer is None:
+            write_parquet(frames, cached, meta, compression="lz4")
+        else:
+            writer.submit(write_parquet, frames, cached, meta, compression="lz4")
     return frames, stats, False
 
 
@@ -145,17 +155,20 @@ def build_steps(
 
     tables, labels, hits = [], [], 0
     stats = ReadStats()
-    for p, d in zip(paths, digests, strict=True):
-        if on_file is not None:
-            on_file(Path(p).name)
-        frames, st, hit = load_frames(p, location=location, cache_dir=cdir, digest=d)
-        hits += hit
-        tables.append(frames)
-        labels.append(str(p))
-        stats.add(st)
-    frames = combine(tables, labels)
-    steps, sstats = decision_steps(frames, config)
-    _fill(summary, frames, stats, sstats)
+    with ThreadPoolExecutor(1) as writer:
+        for p, d in zip(paths, digests, strict=True):
+            if on_file is not None:
+                on_file(Path(p).name)
+            frames, st, hit = load_frames(
+                p, location=location, cache_dir=cdir, digest=d, writer=writer
+            )
+            hits += hit
+            tables.append(frames)
+            labels.append(str(p))
+            stats.add(st)
+        steps, step_stats = _steps_of(tables, labels, config)
+    del tables
+    _fill(summary, stats, step_stats)
     if cdir is not None:
         summary.cache = f"miss (frames cached for {hits}/{len(paths)} files)"
     meta = provenance(
@@ -171,19 +184,35 @@ def build_steps(
     return steps, meta, summary
 
 
-def _fill(summary: IngestSummary, frames: pd.DataFrame, rs: ReadStats, ss: StepStats) -> None:
+def _steps_of(
+    tables: list[pd.DataFrame], labels: list[str], config: Config
+) -> tuple[pd.DataFrame, list[StepStats]]:
+    """Decision steps of several frame tables.
+
+    Periods are independent (neighbours live in one frame of one period), so files
+    that share no period are processed one by one, without one big table.
+    """
+    periods = [set(t["period"].unique()) for t in tables]
+    if sum(map(len, periods)) == len(set().union(*periods)):
+        results = [decision_steps(t, config) for t in tables]
+    else:
+        results = [decision_steps(combine(tables, labels), config)]
+    steps = [r[0] for r in results]
+    out = steps[0] if len(steps) == 1 else pd.concat(steps, ignore_index=True)
+    return out, [r[1] for r in results]
+
+
+def _fill(summary: IngestSummary, rs: ReadStats, step_stats: list[StepStats]) -> None:
     summary.rows_read = rs.rows_read
     summary.rows_other_locations = rs.rows_other_locations
     summary.v_acc_clipped = rs.v_acc_clipped
     summary.frame_gaps = rs.frame_gaps
-    summary.frame_rows = len(frames)
-    summary.vehicles = int(frames.groupby(["location", "period"], observed=True)["vehicle_id"]
-                           .nunique().sum())  # fmt: skip
-    summary.frames = int(frames.groupby(["location", "period"], observed=True)["frame"]
-                         .nunique().sum())  # fmt: skip
-    summary.decision_steps = ss.decision_steps
-    summary.drivers = ss.drivers
-    summary.excluded = dict(ss.excluded)
+    summary.frame_rows = sum(s.frame_rows for s in step_stats)
+    summary.vehicles = sum(s.vehicles for s in step_stats)
+    summary.frames = sum(s.frames for s in step_stats)
+    summary.decision_steps = sum(s.decision_steps for s in step_stats)
+    summary.drivers = sum(s.drivers for s in step_stats)
+    summary.excluded = {k: sum(s.excluded[k] for s in step_stats) for k in step_stats[0].excluded}
 
 
 def write_steps(steps: pd.DataFrame, meta: dict[str, Any], out: str | Path) -> None:

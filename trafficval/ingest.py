@@ -22,16 +22,23 @@ to the known NGSIM study windows.
 from __future__ import annotations
 
 import bz2
+import csv
 import gzip
 import io
+import itertools
 import re
 import zipfile
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.csv as pacsv
 
 from trafficval.config import FEET_TO_M, FRAME_S
 
@@ -165,7 +172,73 @@ def _parse_numeric(df: pd.DataFrame, label: str, columns: list[str], first_line:
         df[col] = num.astype("float64")
 
 
-def _read_whitespace(member: _Member, head: bytes) -> pd.DataFrame:
+PARSE_THREADS = 2  # pandas' C parser releases the GIL: two chunks parse in parallel
+_MIN_CHUNK_BYTES = 8 << 20  # below this, one chunk (thread start-up is not free)
+
+
+def _read_all(member: _Member) -> bytes:
+    try:
+        with member.opener() as fh:  # type: ignore[operator]
+            return bytes(fh.read())
+    except _CORRUPT as exc:
+        raise IngestError(member.label, f"truncated or corrupt archive ({exc})") from None
+
+
+def _chunks(data: bytes, start: int) -> list[tuple[int, int, int]]:
+    """Split ``data[start:]`` at line ends: (begin, end, first line number) per chunk."""
+    n = min(PARSE_THREADS, max(1, (len(data) - start) // _MIN_CHUNK_BYTES))
+    bounds = [start]
+    for k in range(1, n):
+        cut = data.find(b"\n", start + (len(data) - start) * k // n)
+        if cut < 0:
+            break
+        bounds.append(cut + 1)
+    bounds.append(len(data))
+    out, line = [], data.count(b"\n", 0, start) + 1
+    for a, b in itertools.pairwise(bounds):
+        if b > a:
+            out.append((a, b, line))
+            line += data.count(b"\n", a, b)
+    return out
+
+
+def _parse_parallel(
+    member: _Member, data: bytes, start: int, numeric: list[str], **kwargs: object
+) -> dict[str, np.ndarray]:
+    """``pd.read_csv`` over line-aligned chunks of ``data`` in threads, as column arrays.
+
+    Columns in ``numeric`` become float64 (a non-numeric cell is an error naming its
+    line); chunks are joined with ``np.concatenate``, cheaper than ``pd.concat``.
+    """
+    parts = _chunks(data, start)
+
+    def parse(part: tuple[int, int, int]) -> pd.DataFrame:
+        a, b, line = part
+        try:
+            df = pd.read_csv(io.BytesIO(data[a:b]), engine="c", header=None, **kwargs)  # type: ignore[call-overload]
+        except pd.errors.EmptyDataError:
+            return pd.DataFrame()
+        except pd.errors.ParserError as exc:
+            msg = re.sub(r"line (\d+)", lambda m: f"line {int(m.group(1)) + line - 1}", str(exc))
+            raise IngestError(member.label, f"malformed row ({msg.strip()})") from None
+        except UnicodeDecodeError:
+            raise IngestError(member.label, "not UTF-8 text") from None
+        _parse_numeric(df, member.label, numeric, first_line=line)
+        return df
+
+    if len(parts) <= 1:
+        frames = [parse(part) for part in parts]
+    else:
+        with ThreadPoolExecutor(len(parts)) as pool:
+            frames = list(pool.map(parse, parts))
+    frames = [f for f in frames if len(f.columns)]
+    names = [str(c) for c in kwargs["usecols"]]  # type: ignore[union-attr]
+    if not frames:
+        return {c: np.empty(0) for c in names}
+    return {c: np.concatenate([f[c].to_numpy() for f in frames]) for c in frames[0].columns}
+
+
+def _read_whitespace(member: _Member, head: bytes) -> dict[str, np.ndarray]:
     first = head.split(b"\n", 1)[0].split()
     if len(first) != len(WHITESPACE_COLUMNS):
         raise IngestError(
@@ -174,52 +247,95 @@ def _read_whitespace(member: _Member, head: bytes) -> pd.DataFrame:
             f"(FHWA layout), found {len(first)} on line 1",
         )
     usecols = [c for c in WHITESPACE_COLUMNS if c in REQUIRED_COLUMNS or c in _OPTIONAL_USED]
-    try:
-        with member.opener() as fh:  # type: ignore[operator]
-            df = pd.read_csv(
-                fh, sep=r"\s+", header=None, names=list(WHITESPACE_COLUMNS),
-                usecols=usecols, engine="c",
-            )  # fmt: skip
-    except pd.errors.ParserError as exc:
-        raise IngestError(member.label, f"malformed row ({str(exc).strip()})") from None
-    except _CORRUPT as exc:
-        raise IngestError(member.label, f"truncated or corrupt archive ({exc})") from None
-    _parse_numeric(df, member.label, usecols, first_line=1)
-    return df
+    data = _read_all(member)
+    return _parse_parallel(
+        member, data, 0, usecols, sep=r"\s+", names=list(WHITESPACE_COLUMNS), usecols=usecols
+    )
 
 
-def _read_header_csv(member: _Member) -> pd.DataFrame:
+def _read_header_csv(member: _Member) -> dict[str, np.ndarray]:
+    data = _read_all(member)
+    start = 3 if data.startswith(b"\xef\xbb\xbf") else 0
+    eol = data.find(b"\n", start)
+    eol = len(data) if eol < 0 else eol
     try:
-        with member.opener() as fh:  # type: ignore[operator]
-            text = io.TextIOWrapper(fh, encoding="utf-8-sig", newline="")
-            header = pd.read_csv(text, nrows=0).columns
-            names = [_CANONICAL.get(str(c).strip().lower()) for c in header]
-            unknown = [str(c) for c, n in zip(header, names, strict=True) if n is None]
-            if unknown:
-                raise IngestError(member.label, f"unknown column(s) {', '.join(unknown)}")
-            rename = {c: n for c, n in zip(header, names, strict=True)}
-            missing = [c for c in REQUIRED_COLUMNS if c not in rename.values()]
-            if missing:
-                raise IngestError(member.label, f"missing required column(s) {', '.join(missing)}")
-            keep = [
-                c
-                for c, n in rename.items()
-                if n in REQUIRED_COLUMNS + _OPTIONAL_USED + ("Location",)
-            ]
-        with member.opener() as fh:  # type: ignore[operator]
-            text = io.TextIOWrapper(fh, encoding="utf-8-sig", newline="")
-            df = pd.read_csv(text, usecols=keep, thousands=",", engine="c", low_memory=False)
-    except pd.errors.EmptyDataError:
-        raise IngestError(member.label, "empty file (no header, no rows)") from None
-    except pd.errors.ParserError as exc:
-        raise IngestError(member.label, f"malformed row ({str(exc).strip()})") from None
+        header_line = data[start:eol].decode("utf-8").strip("\r")
     except UnicodeDecodeError:
         raise IngestError(member.label, "not UTF-8 text") from None
-    except _CORRUPT as exc:
-        raise IngestError(member.label, f"truncated or corrupt archive ({exc})") from None
-    df = df.rename(columns=rename)
-    _parse_numeric(df, member.label, [c for c in df.columns if c != "Location"], first_line=2)
-    return df
+    header = next(csv.reader([header_line]))
+    names = [_CANONICAL.get(c.strip().lower()) for c in header]
+    unknown = [c for c, n in zip(header, names, strict=True) if n is None]
+    if unknown:
+        raise IngestError(member.label, f"unknown column(s) {', '.join(unknown)}")
+    canon = [str(n) for n in names]
+    missing = [c for c in REQUIRED_COLUMNS if c not in canon]
+    if missing:
+        raise IngestError(member.label, f"missing required column(s) {', '.join(missing)}")
+    wanted = (*REQUIRED_COLUMNS, *_OPTIONAL_USED, "Location")
+    keep = [c for c in canon if c in wanted]
+    numeric = [c for c in keep if c != "Location"]
+    fast = _read_csv_arrow(data, start, canon, keep)
+    if fast is not None:
+        return fast
+    # the slower reader finds and names the offending cell
+    return _parse_parallel(
+        member, data, min(eol + 1, len(data)), numeric, names=canon, usecols=keep,
+        thousands=",", low_memory=False, encoding="utf-8",
+    )  # fmt: skip
+
+
+def _read_csv_arrow(
+    data: bytes, start: int, names: list[str], keep: list[str]
+) -> dict[str, Any] | None:
+    """Multi-threaded Arrow parse of a header CSV; None if any cell needs a closer look.
+
+    Columns are read as numbers; a column that turns out to hold quoted thousands
+    (``"1,156"``) is re-read as text, its separators removed, then cast. Any other
+    failure (an empty or non-numeric cell, a ragged row) returns None and the caller
+    falls back to the pandas reader, whose errors name the line and value.
+    """
+    numeric = [c for c in keep if c != "Location"]
+    as_text: set[str] = set()
+    buf = pa.py_buffer(memoryview(data)[start:])
+    for _attempt in range(len(numeric) + 1):
+        types = {c: pa.string() if c in as_text else pa.float64() for c in numeric}
+        try:
+            table = pacsv.read_csv(
+                buf,
+                read_options=pacsv.ReadOptions(column_names=names, skip_rows=1),
+                convert_options=pacsv.ConvertOptions(
+                    include_columns=keep, column_types={**types, "Location": pa.string()}
+                ),
+            )
+            break
+        except pa.ArrowInvalid as exc:
+            m = re.search(r"column #(\d+)", str(exc))
+            bad = names[int(m.group(1))] if m and int(m.group(1)) < len(names) else None
+            if bad is None or bad in as_text or bad not in numeric:
+                return None
+            as_text.add(bad)
+    else:  # pragma: no cover - every column was retried
+        return None
+    out: dict[str, Any] = {}
+    try:
+        for c in keep:
+            col = table[c]
+            if c == "Location":
+                enc = pc.dictionary_encode(col).combine_chunks()
+                out[c] = pd.Categorical.from_codes(
+                    enc.indices.to_numpy(zero_copy_only=False).astype(np.int64),
+                    enc.dictionary.to_pylist(),
+                )
+            elif c in as_text:
+                text = pc.utf8_trim_whitespace(pc.replace_substring(col, ",", ""))
+                out[c] = pc.cast(text, pa.float64()).to_numpy()
+            else:
+                out[c] = col.to_numpy()
+    except (pa.ArrowInvalid, pa.ArrowTypeError, ValueError):
+        return None
+    if any(np.isnan(out[c]).any() for c in numeric if c in REQUIRED_COLUMNS):
+        return None  # let the careful reader report the missing value
+    return out
 
 
 def _window_label(location: str, origin_ms: np.ndarray) -> np.ndarray:
@@ -240,24 +356,28 @@ def _window_label(location: str, origin_ms: np.ndarray) -> np.ndarray:
 
 
 def _to_frame_table(
-    df: pd.DataFrame, label: str, location: str, period: str | None
+    df: dict[str, np.ndarray], label: str, location: str, period: str | None
 ) -> tuple[pd.DataFrame, ReadStats]:
-    """Validate a raw NGSIM table (feet) and convert it to the SI frame table."""
-    stats = ReadStats(rows_read=len(df))
-    if len(df) == 0:
+    """Validate raw NGSIM columns (feet) and convert them to the SI frame table."""
+    n = len(df["Vehicle_ID"])
+    stats = ReadStats(rows_read=n)
+    if n == 0:
         raise IngestError(label, "empty file (no data rows)")
-    if "Location" in df.columns:
-        loc = df["Location"].astype("string").str.strip().str.lower()
-        keep = (loc == location).to_numpy()
+    if "Location" in df:
+        codes, names = pd.factorize(df["Location"])
+        clean = np.array([str(x).strip().lower() for x in names], dtype=object)
+        keep = np.isin(codes, np.flatnonzero(clean == location))
         if not keep.any():
-            found = ", ".join(sorted(loc.dropna().unique().tolist())[:8])
+            found = ", ".join(sorted(set(clean.tolist()))[:8])
             raise IngestError(
                 label, f"location filter {location!r} matches no rows (found: {found})"
             )
         stats.rows_other_locations = int((~keep).sum())
-        df = df.loc[keep]
+        if not keep.all():
+            df = {k: v[keep] for k, v in df.items()}
+        n = int(keep.sum())
     for col in REQUIRED_COLUMNS:
-        nan = df[col].isna().to_numpy()
+        nan = np.isnan(df[col])
         if nan.any():
             first = int(np.flatnonzero(nan)[0]) + 1
             raise IngestError(
@@ -265,71 +385,93 @@ def _to_frame_table(
                 f"NaN/missing value in required column {col} "
                 f"({int(nan.sum())} rows, first at data row {first})",
             )
-    length_ft = df["v_Length"].to_numpy(dtype=np.float64)
+    length_ft = np.asarray(df["v_Length"], dtype=np.float64)
     med = float(np.median(length_ft))
     if not 6.0 <= med <= 120.0:
         raise IngestError(
             label, f"median v_Length is {med:g}: expected feet (cars are about 15 ft); wrong units?"
         )
-    lane = df["Lane_ID"].to_numpy(dtype=np.float64)
+    lane = np.asarray(df["Lane_ID"], dtype=np.float64)
     known = KNOWN_LANES.get(location)
-    bad_lane = (lane != np.round(lane)) | (lane < (0 if known is None else min(known)))
+    lane_int = lane.astype(np.int64)
+    bad_lane = (lane_int != lane) | (lane_int < (1 if known is None else min(known)))
     if known is not None:
-        bad_lane |= ~np.isin(lane, np.array(sorted(known), dtype=np.float64))
+        table = np.zeros(max(known) + 2, dtype=bool)
+        table[sorted(known)] = True
+        bad_lane |= ~table[np.clip(lane_int, 0, max(known) + 1)]
     if bad_lane.any():
         odd = sorted({float(x) for x in lane[bad_lane]})[:5]
         raise IngestError(label, f"lane id(s) {odd} outside the known set for {location}")
 
-    frame = df["Frame_ID"].to_numpy(dtype=np.int64)
+    frame = np.asarray(df["Frame_ID"], dtype=np.int64)
     if period is not None:
-        periods = np.full(len(df), period, dtype=object)
-    elif "Global_Time" in df.columns and df["Global_Time"].notna().all():
-        origin = df["Global_Time"].to_numpy(dtype=np.int64) - FRAME_MS * frame
-        uniq, inv = np.unique(origin, return_inverse=True)
-        periods = _window_label(location, uniq)[inv]
+        per_names, per_codes = np.array([period], dtype=object), np.zeros(n, np.int64)
+    elif "Global_Time" in df and not np.isnan(df["Global_Time"]).any():
+        origin = np.asarray(df["Global_Time"], dtype=np.int64) - FRAME_MS * frame
+        inv, uniq = pd.factorize(origin)
+        per_names, label_codes = np.unique(_window_label(location, uniq), return_inverse=True)
+        per_codes = label_codes[inv]
     else:
-        periods = np.full(len(df), "unknown", dtype=object)
+        per_names, per_codes = np.array(["unknown"], dtype=object), np.zeros(n, np.int64)
 
     def opt(col: str, fill: float) -> np.ndarray:
-        if col in df.columns:
-            return df[col].fillna(fill).to_numpy(dtype=np.float64)
-        return np.full(len(df), fill)
+        if col in df:
+            a = np.asarray(df[col], dtype=np.float64)
+            return a if np.isnan(fill) else np.where(np.isnan(a), fill, a)
+        return np.full(n, fill)
 
-    acc_ft = df["v_Acc"].to_numpy(dtype=np.float64)
+    vid = np.asarray(df["Vehicle_ID"], dtype=np.int64)
+    acc_ft = np.asarray(df["v_Acc"], dtype=np.float64)
     stats.v_acc_clipped = int((np.abs(acc_ft) >= V_ACC_CLIP_FTPS2 - 1e-6).sum())
-    out = pd.DataFrame(
-        {
-            "location": location,
-            "period": periods,
-            "vehicle_id": df["Vehicle_ID"].to_numpy(dtype=np.int64),
-            "frame": frame,
-            "t_s": frame * FRAME_S,
-            "lane": lane.astype(np.int16),
-            "y_m": df["Local_Y"].to_numpy(dtype=np.float64) * FEET_TO_M,
-            "x_m": opt("Local_X", np.nan) * FEET_TO_M,
-            "v_mps": df["v_Vel"].to_numpy(dtype=np.float64) * FEET_TO_M,
-            "a_mps2": acc_ft * FEET_TO_M,
-            "length_m": length_ft * FEET_TO_M,
-            "class": df["v_Class"].to_numpy(dtype=np.int8),
-            "preceding": opt("Preceding", 0).astype(np.int64),
-            "space_headway_m": opt("Space_Headway", np.nan) * FEET_TO_M,
-        }
-    )
-    out = out.sort_values(["period", "vehicle_id", "frame"], kind="stable", ignore_index=True)
-    same = (out["vehicle_id"].to_numpy()[1:] == out["vehicle_id"].to_numpy()[:-1]) & (
-        out["period"].to_numpy()[1:] == out["period"].to_numpy()[:-1]
-    )
-    dframe = np.diff(out["frame"].to_numpy())
+    cols: dict[str, np.ndarray] = {
+        "vehicle_id": vid,
+        "frame": frame,
+        "t_s": frame * FRAME_S,
+        "lane": lane.astype(np.int16),
+        "y_m": np.asarray(df["Local_Y"], dtype=np.float64) * FEET_TO_M,
+        "x_m": opt("Local_X", np.nan) * FEET_TO_M,
+        "v_mps": np.asarray(df["v_Vel"], dtype=np.float64) * FEET_TO_M,
+        "a_mps2": acc_ft * FEET_TO_M,
+        "length_m": length_ft * FEET_TO_M,
+        "class": df["v_Class"].astype(np.int8),
+        "preceding": opt("Preceding", 0).astype(np.int64),
+        "space_headway_m": opt("Space_Headway", np.nan) * FEET_TO_M,
+    }
+    # FHWA files come sorted by vehicle and frame: only sort what is not
+    sorted_ = _is_sorted(per_codes, vid, frame)
+    if not sorted_:
+        order = np.lexsort((frame, vid, per_codes))
+        per_codes = per_codes[order]
+        cols = {k: v[order] for k, v in cols.items()}
+    vid, frame = cols["vehicle_id"], cols["frame"]
+    same = (vid[1:] == vid[:-1]) & (per_codes[1:] == per_codes[:-1])
+    dframe = np.diff(frame)
     dup = same & (dframe == 0)
     if dup.any():
         i = int(np.flatnonzero(dup)[0])
         raise IngestError(
             label,
-            f"duplicate rows for vehicle {out['vehicle_id'].iat[i]} frame {out['frame'].iat[i]} "
+            f"duplicate rows for vehicle {vid[i]} frame {frame[i]} "
             f"({int(dup.sum())} duplicates in all)",
         )
     stats.frame_gaps = int((same & (dframe > 1)).sum())
+    out = pd.DataFrame(
+        {
+            "location": pd.Categorical.from_codes(np.zeros(len(vid), np.int8), [location]),
+            "period": pd.Categorical.from_codes(per_codes, [str(x) for x in per_names]),
+            **cols,
+        },
+        copy=False,
+    )
     return out, stats
+
+
+def _is_sorted(period: np.ndarray, vid: np.ndarray, frame: np.ndarray) -> bool:
+    """Whether rows are ordered by (period, vehicle, frame), ties allowed."""
+    if period.size < 2:
+        return True
+    dp, dv, df_ = np.diff(period), np.diff(vid), np.diff(frame)
+    return bool(np.all((dp > 0) | ((dp == 0) & ((dv > 0) | ((dv == 0) & (df_ >= 0))))))
 
 
 def read_source(path: str | Path, *, location: str = "us-101") -> tuple[pd.DataFrame, ReadStats]:
@@ -352,7 +494,7 @@ def read_source(path: str | Path, *, location: str = "us-101") -> tuple[pd.DataF
         if re.search(rb"[A-Za-z_]{3,}", first_line):
             raw = _read_header_csv(member)
             period = None
-            if "Location" not in raw.columns:
+            if "Location" not in raw:
                 m = _PERIOD_IN_NAME.search(member.name)
                 period = m.group(0).lower() if m else None
         else:
@@ -362,8 +504,7 @@ def read_source(path: str | Path, *, location: str = "us-101") -> tuple[pd.DataF
         table, st = _to_frame_table(raw, member.label, location, period)
         tables.append(table)
         stats.add(st)
-    frames = pd.concat(tables, ignore_index=True) if len(tables) > 1 else tables[0]
-    return frames, stats
+    return combine(tables, [p.name] * len(tables)), stats
 
 
 def _stem(name: str) -> str:
@@ -375,21 +516,46 @@ def _stem(name: str) -> str:
 
 
 def combine(tables: list[pd.DataFrame], labels: list[str]) -> pd.DataFrame:
-    """Concatenate frame tables of several files, rejecting (vehicle, frame) clashes."""
+    """One frame table from several, sorted by location, period, vehicle and frame.
+
+    Tables whose (location, period) sets are disjoint (the usual case: one file per
+    period) are stacked without a search for clashes; otherwise (vehicle, frame)
+    clashes between the files are rejected.
+    """
     if len(tables) == 1:
-        out = tables[0]
-    else:
-        out = pd.concat(tables, ignore_index=True)
-        out = out.sort_values(["period", "vehicle_id", "frame"], kind="stable", ignore_index=True)
-        key = out[["period", "vehicle_id", "frame"]]
-        dup = key.duplicated().to_numpy()
+        return tables[0]
+    cats = {
+        c: sorted(set().union(*(t[c].cat.categories for t in tables)))
+        for c in ("location", "period")
+    }
+    codes: dict[str, list[np.ndarray]] = {"location": [], "period": []}
+    for t in tables:
+        for c, union in cats.items():
+            remap = np.searchsorted(np.array(union, dtype=object), np.array(t[c].cat.categories))
+            codes[c].append(remap[t[c].cat.codes.to_numpy()])
+    n_per = len(cats["period"]) + 1
+    seen = [np.unique(lc * n_per + pc) for lc, pc in zip(*codes.values(), strict=True)]
+    disjoint = sum(x.size for x in seen) == np.unique(np.concatenate(seen)).size
+    cols: dict[str, object] = {
+        c: pd.Categorical.from_codes(np.concatenate(codes[c]), cats[c]) for c in cats
+    }
+    for c in tables[0].columns:
+        if c not in cats:
+            cols[c] = np.concatenate([t[c].to_numpy() for t in tables])
+    out = pd.DataFrame(cols, copy=False)[list(tables[0].columns)]
+    lp = np.concatenate(codes["location"]) * n_per + np.concatenate(codes["period"])
+    vid, frame = out["vehicle_id"].to_numpy(), out["frame"].to_numpy()
+    if not _is_sorted(lp, vid, frame):
+        order = np.lexsort((frame, vid, lp))
+        out = out.take(order).reset_index(drop=True)
+        lp, vid, frame = lp[order], vid[order], frame[order]
+    if not disjoint:
+        dup = (lp[1:] == lp[:-1]) & (vid[1:] == vid[:-1]) & (frame[1:] == frame[:-1])
         if dup.any():
             i = int(np.flatnonzero(dup)[0])
             raise IngestError(
                 " + ".join(labels),
-                f"the files overlap: vehicle {out['vehicle_id'].iat[i]} "
-                f"frame {out['frame'].iat[i]} of period {out['period'].iat[i]} appears twice",
+                f"the files overlap: vehicle {vid[i]} frame {frame[i]} "
+                f"of period {out['period'].iat[i]} appears twice",
             )
-    for col in ("location", "period"):
-        out[col] = out[col].astype("category")
     return out

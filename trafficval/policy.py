@@ -72,7 +72,7 @@ def save_policy(policy: Policy, path: str | Path) -> Path:
     npz = stem.with_suffix(".npz")
     with atomic_path(npz) as tmp:
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
+            np.savez_compressed(fh, **arrays)  # type: ignore[arg-type]
     meta = {
         **policy.metadata,
         "format": FORMAT,

@@ -49,6 +49,9 @@ class StepStats:
 
     decision_steps: int = 0
     drivers: int = 0
+    vehicles: int = 0  # tracks (a vehicle id within one location and period)
+    frames: int = 0  # distinct (location, period, frame) instants
+    frame_rows: int = 0
     excluded: dict[str, int] = field(default_factory=lambda: dict.fromkeys(EXCLUSION_REASONS, 0))
 
 
@@ -70,11 +73,13 @@ def decision_steps(frames: pd.DataFrame, config: Config) -> tuple[pd.DataFrame, 
     lane = frames["lane"].to_numpy(np.int64)
     v = frames["v_mps"].to_numpy(np.float64)
     lp_code = loc_codes.astype(np.int64) * len(per_uniques) + per_codes
-    driver_key = np.stack([lp_code, vid])
     # track boundaries: rows sorted by (location, period, vehicle, frame)
     new_track = np.ones(n, dtype=bool)
     new_track[1:] = (lp_code[1:] != lp_code[:-1]) | (vid[1:] != vid[:-1])
     track_id = np.cumsum(new_track) - 1
+    stats.vehicles = int(track_id[-1]) + 1
+    stats.frame_rows = n
+    stats.frames = int(np.unique(lp_code * (int(frame.max()) + 1) + frame).size)
     order_ok = np.all((np.diff(frame) > 0) | new_track[1:])
     if not order_ok:
         raise ValueError("frame table must be sorted by location, period, vehicle and frame")
@@ -146,5 +151,5 @@ def decision_steps(frames: pd.DataFrame, config: Config) -> tuple[pd.DataFrame, 
     )
     out = pd.DataFrame(cols)
     stats.decision_steps = len(out)
-    stats.drivers = int(np.unique(driver_key[:, start], axis=1).shape[1]) if len(out) else 0
+    stats.drivers = int(np.unique(track_id[start]).size)
     return out, stats

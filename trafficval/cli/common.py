@@ -42,9 +42,10 @@ def resolve_config(
 
 def run_guarded(func: Callable[[], int], *, known: tuple[type[BaseException], ...] = ()) -> int:
     """Run a command body; known input errors become one line on stderr and exit 2."""
+    errors: tuple[type[BaseException], ...] = (ConfigError, FileNotFoundError, *known)
     try:
         return func()
-    except (ConfigError, FileNotFoundError, *known) as exc:
+    except errors as exc:
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         print(f"trafficval: error: {msg}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -1,0 +1,168 @@
+"""Ingest benchmark: full-size synthetic US-101 files, bare parse vs ``trafficval ingest``.
+
+Run: ``python benchmarks/ingest.py [--scale 1.0] [--keep DIR]``. It writes three
+synthetic FHWA whitespace files the size of the three US-101 periods (about 4.8
+million rows, 6,000 vehicles, 175 vehicles per frame, 3 x 15 min at 10 Hz) and a
+data.transportation.gov-style CSV copy, then measures in the same run:
+
+(a) a bare parse with the fastest plain reader for the layout (pandas
+    ``read_csv(sep=r"\\s+")`` for the whitespace files, ``pyarrow.csv.read_csv``
+    for the CSV), and
+(b) ``trafficval ingest`` end to end to the decision-step table (a fresh cache),
+    then again from the cache, each in a subprocess whose peak memory is read.
+
+Targets: (b)/(a) <= 2.0, cached <= 0.5 x (a), peak memory <= 4 GB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pacsv
+
+FT = 1 / 0.3048
+PERIODS = ("0750am-0805am", "0805am-0820am", "0820am-0835am")
+ORIGINS_MS = (1118846980000, 1118847842000, 1118848757000)
+
+
+def synth_period(rng: np.random.Generator, n_veh: int, n_frames: int, id0: int) -> pa.Table:
+    """Vehicles crossing a 640 m section at about 8 m/s, entering uniformly in time."""
+    dur = np.maximum(rng.normal(800, 150, n_veh).astype(np.int64), 200)
+    start = rng.integers(0, n_frames - 200, n_veh)
+    dur = np.minimum(dur, n_frames - start)
+    veh = np.repeat(np.arange(n_veh), dur)
+    k = np.arange(veh.size) - np.repeat(np.cumsum(dur) - dur, dur)
+    frame = start[veh] + k
+    v0 = np.clip(rng.normal(8.0, 2.0, n_veh), 2.0, 20.0)
+    acc = rng.normal(0.0, 0.3, veh.size) * 0.2
+    v = np.clip(v0[veh] + np.cumsum(acc) - np.repeat(np.cumsum(acc)[np.cumsum(dur) - dur], dur),
+                0.5, 25.0)  # fmt: skip
+    y = 640.0 * k / dur[veh] + rng.uniform(0, 0.5, n_veh)[veh]
+    lane0 = rng.integers(1, 6, n_veh)
+    change = (k > dur[veh] // 2) & (rng.random(n_veh) < 0.3)[veh]
+    lane = np.clip(lane0[veh] + change * rng.choice([-1, 1], n_veh)[veh], 1, 5)
+    ramp = rng.random(n_veh) < 0.05
+    lane = np.where(ramp[veh] & (k < 100), 7, lane)
+    n = veh.size
+    cols = {
+        "Vehicle_ID": (veh + id0).astype(np.int64),
+        "Frame_ID": frame.astype(np.int64),
+        "Total_Frames": dur[veh].astype(np.int64),
+        "Global_Time": ORIGINS_MS[0] + 100 * frame,
+        "Local_X": np.round((lane - 0.5) * 12.0, 3),
+        "Local_Y": np.round(y * FT, 3),
+        "Global_X": np.round(6451000 + y * FT, 3),
+        "Global_Y": np.round(1873000 + y * FT, 3),
+        "v_Length": np.round(rng.uniform(12, 20, n_veh)[veh], 1),
+        "v_Width": np.full(n, 6.5),
+        "v_Class": np.full(n, 2, dtype=np.int64),
+        "v_Vel": np.round(v * FT, 2),
+        "v_Acc": np.round(acc * FT, 2),
+        "Lane_ID": lane.astype(np.int64),
+        "Preceding": np.zeros(n, dtype=np.int64),
+        "Following": np.zeros(n, dtype=np.int64),
+        "Space_Headway": np.zeros(n),
+        "Time_Headway": np.zeros(n),
+    }
+    return pa.table(cols)
+
+
+def write_files(folder: Path, scale: float, seed: int = 101) -> tuple[list[Path], Path]:
+    rng = np.random.default_rng(seed)
+    paths = []
+    tables = []
+    for i, period in enumerate(PERIODS):
+        t = synth_period(rng, int(2000 * scale), 9000, id0=1 + 4000 * i)
+        t = t.set_column(3, "Global_Time", pa.array(ORIGINS_MS[i] + 100 * t["Frame_ID"].to_numpy()))
+        p = folder / f"trajectories-{period}.txt"
+        opts = pacsv.WriteOptions(include_header=False, delimiter=" ", quoting_style="none")
+        pacsv.write_csv(t, p, write_options=opts)
+        paths.append(p)
+        tables.append(t)
+    # the CSV export: header, Location column (all periods in one file)
+    full = pa.concat_tables(tables)
+    full = full.append_column("Location", pa.array(["us-101"] * full.num_rows))
+    csv = folder / "ngsim_us101.csv"
+    pacsv.write_csv(full, csv)
+    return paths, csv
+
+
+PEAK = """
+import atexit, resource
+atexit.register(lambda: print("PEAK_KB", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss))
+"""
+
+
+def timed_child(args: list[str]) -> tuple[float, float]:
+    """Wall time and peak RSS (GB) of a child process running ``args[0]`` as a script."""
+    t0 = time.perf_counter()
+    done = subprocess.run(
+        [sys.executable, "-c", PEAK + args[0], *args[1:]], check=True, capture_output=True,
+        text=True,
+    )  # fmt: skip
+    wall = time.perf_counter() - t0
+    kb = [int(line.split()[1]) for line in done.stdout.splitlines() if line.startswith("PEAK_KB")]
+    return wall, kb[-1] / 1024**2
+
+
+BARE_WS = """
+import sys, pandas as pd
+for p in sys.argv[1:]:
+    pd.read_csv(p, sep=r"\\s+", header=None, engine="c")
+"""
+BARE_CSV = """
+import sys, pyarrow.csv as c
+c.read_csv(sys.argv[1])
+"""
+INGEST = """
+import sys
+from trafficval.cli import main
+sys.exit(main(["ingest", *sys.argv[1:]]))
+"""
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scale", type=float, default=1.0, help="fraction of the full size")
+    ap.add_argument("--keep", default=None, help="folder to write the files into (kept)")
+    args = ap.parse_args()
+    folder = Path(args.keep or tempfile.mkdtemp(prefix="tv-bench-"))
+    folder.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    paths, csv = write_files(folder, args.scale)
+    print(f"wrote synthetic files in {time.perf_counter() - t0:.1f} s to {folder}")
+    rows = sum(1 for p in paths for _ in open(p, "rb"))
+    sizes = sum(p.stat().st_size for p in paths) / 1e6
+    print(f"{rows:,} rows in {len(paths)} whitespace files ({sizes:.0f} MB)\n")
+
+    results = []
+    ws = [str(p) for p in paths]
+    for label, files in (("whitespace (3 files)", ws), ("CSV export", [str(csv)])):
+        bare, bare_mem = timed_child([BARE_WS if files is ws else BARE_CSV, *files])
+        cache = folder / f"cache-{'ws' if files is ws else 'csv'}"
+        out = folder / "steps.parquet"
+        common = [*files, "--out", str(out), "--quiet", "--cache-dir", str(cache)]
+        cold, cold_mem = timed_child([INGEST, *common])
+        warm, warm_mem = timed_child([INGEST, *common])
+        results.append((label, bare, cold, warm, max(cold_mem, warm_mem)))
+
+    head = f"{'input':<22}{'(a) bare s':>11}{'(b) ingest s':>13}{'(b)/(a)':>9}"
+    head += f"{'cached s':>10}{'cached/(a)':>11}{'peak GB':>9}"
+    print(head)
+    print("-" * len(head))
+    for label, bare, cold, warm, mem in results:
+        print(f"{label:<22}{bare:>11.2f}{cold:>13.2f}{cold / bare:>9.2f}"
+              f"{warm:>10.2f}{warm / bare:>11.2f}{mem:>9.2f}")  # fmt: skip
+    print("\ntargets: (b)/(a) <= 2.0, cached/(a) <= 0.5, peak <= 4 GB")
+
+
+if __name__ == "__main__":
+    main()
