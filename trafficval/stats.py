@@ -10,7 +10,6 @@ scalar and the batch entry points.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
@@ -24,6 +23,7 @@ __all__ = [
     "DiscreteKSResult",
     "discrete_ks",
     "discrete_ks_batch",
+    "discrete_ks_sf",
 ]
 
 #: A path reaches a threshold ``t`` when its deviation is ``>= t - TOL``.  Ties between the
@@ -33,8 +33,6 @@ TOL = 1e-9
 #: Largest accepted ``|sum(pmf) - 1|``; enough for pmfs printed with six decimals.
 PMF_SUM_TOL = 1e-6
 
-Alternative = Literal["two-sided", "greater", "less"]
-Method = Literal["exact", "conover"]
 _ALTERNATIVES = ("two-sided", "greater", "less")
 _METHODS = ("exact", "conover")
 _LOG_TINY = float(np.log(1e-300))  # stands in for log(0): keeps products free of 0 * inf
@@ -72,8 +70,8 @@ def discrete_ks(
     counts: ArrayLike,
     pmf: ArrayLike,
     *,
-    alternative: Alternative = "two-sided",
-    method: Method = "exact",
+    alternative: str = "two-sided",
+    method: str = "exact",
 ) -> DiscreteKSResult:
     """Exact Kolmogorov–Smirnov test of category counts against a discrete null.
 
@@ -109,23 +107,32 @@ def discrete_ks(
     Under the null the counts are multinomial.  Given the cumulative count ``m_k`` after
     category ``k``, the next count is ``Binomial(n - m_k, p_{k+1} / (1 - H_k))``, so the
     tail probability follows from a recursion over categories whose state is ``m_k``
-    (Conover 1972; Gleser 1985).  The state is restricted to the band of ``m_k`` whose
-    deviation ``|m_k / n - H_k|`` has not reached the observed statistic (reaching means
-    ``>= d - TOL``), and the mass leaving the band is absorbed at its first crossing.  The
-    p-value is the sum of the absorbed masses: every term is positive, so tiny p-values
-    keep full relative accuracy instead of drowning in ``1 - P(inside)`` cancellation.
-    Band exits are binomial tails, obtained from one incomplete-beta value per step plus
-    a cumulative sum of positive recurrence terms.  Cost per test is about
-    ``K * (2 d n)^2`` operations, with memory bounded for ``n`` in the tens of thousands.
+    (Conover 1972; Gleser 1985).  Only the band of states whose deviation
+    ``m_k / n - H_k`` has not reached the observed statistic is carried (reaching means
+    ``>= d - TOL``); mass leaving it is absorbed at its first crossing, and the p-value is
+    the sum of the absorbed masses.  Every term is positive, so tiny p-values keep their
+    relative accuracy instead of drowning in the cancellation of ``1 - P(inside)``.
+
+    The surviving mass is moved in the equivalent Poisson view (independent
+    ``Poisson(n p_k)`` counts conditioned on a total of ``n``), where a step is a
+    convolution and runs as a batched matrix product.  Two-sided band exits are binomial
+    tails: one incomplete-beta value per step plus a cumulative sum of positive
+    recurrence terms.  A one-sided band is as wide as ``n``; there the convolution covers
+    all states and the mass beyond the boundary is absorbed with its Poisson weight.  The
+    cost per test is about ``K (2 d n)^2`` (two-sided) or ``K n^2`` (one-sided) multiply-
+    adds, with memory bounded by chunking, so ``n = 10,000`` takes a fraction of a
+    second.  p-values below about 1e-300 underflow to 0.
 
     The statistic uses the pmf as given, the null distribution its normalised version.
     A statistic of at most ``TOL`` has p-value 1: every path reaches it at the last
     support point, where the deviation is 0.
 
-    R dgof 1.5.1 (``ks.test(exact=TRUE)``, Arnold & Emerson 2011) is numerically unstable
-    from about ``n = 27`` and returns wrong one-sided (Conover) values on the shared
-    reference cases; ``scipy.stats.kstest`` assumes a continuous null and computes a
-    different statistic.  This implementation matches exact enumeration of all outcomes.
+    Existing implementations get the shared reference cases wrong: R dgof 1.5.1
+    (``ks.test(exact=TRUE)``, Arnold & Emerson 2011) is numerically unstable from about
+    ``n = 27`` (wrong or NA two-sided values) and returns wrong one-sided (Conover) values,
+    e.g. whenever a statistic is 0; ``scipy.stats.kstest`` assumes a continuous null and
+    computes a different statistic and p-value.  This implementation matches the exact
+    enumeration of all outcomes.
 
     References
     ----------
@@ -146,6 +153,7 @@ def discrete_ks(
     >>> round(discrete_ks([3, 0, 0], [1/3, 1/3, 1/3], alternative="greater").pvalue, 6)
     0.037037
     """
+    _check_options(alternative, method)
     arr = _as_float_array(counts, "counts")
     parr = _as_float_array(pmf, "pmf")
     if arr.ndim != 1 or parr.ndim != 1:
@@ -169,8 +177,8 @@ def discrete_ks_batch(
     counts: ArrayLike,
     pmf: ArrayLike,
     *,
-    alternative: Alternative = "two-sided",
-    method: Method = "exact",
+    alternative: str = "two-sided",
+    method: str = "exact",
 ) -> DiscreteKSBatchResult:
     """Vectorised :func:`discrete_ks` over many tests.
 
@@ -196,39 +204,95 @@ def discrete_ks_batch(
     serves thousands of tests with little padding; Python loops run only over categories
     and groups.
     """
+    _check_options(alternative, method)
+    c, p = _validate(counts, pmf)
+    cum = np.cumsum(c, axis=1)
+    n = cum[:, -1]
+    dev = cum / n[:, None] - np.cumsum(p, axis=1)
+    d_plus = np.maximum(dev.max(axis=1), 0.0)
+    d_minus = np.maximum((-dev).max(axis=1), 0.0)
+    d = np.maximum(d_plus, d_minus)
+    stat = {"greater": d_plus, "less": d_minus}.get(alternative, d)
+    pval = _sf(stat, n, p, alternative, method)
+    for a in (d, d_plus, d_minus, pval, n):
+        a.flags.writeable = False
+    return DiscreteKSBatchResult(d, d_plus, d_minus, pval, n, method, alternative)
+
+
+def discrete_ks_sf(
+    d: ArrayLike,
+    n: ArrayLike,
+    pmf: ArrayLike,
+    *,
+    alternative: str = "two-sided",
+    method: str = "exact",
+) -> NDArray[np.float64]:
+    """Null tail probability of the statistic, for statistics computed elsewhere.
+
+    For callers whose statistic is not ``max |S - H|`` of raw counts (a smoothed
+    empirical pmf, say) but whose null is still the multinomial one; the p-values of
+    :func:`discrete_ks_batch` are this function at the observed statistics.
+
+    Parameters
+    ----------
+    d : array_like of float, shape (T,) or scalar
+        Statistic values ``>= 0``: D, D+ or D- as ``alternative`` says.
+    n : array_like of int, shape (T,) or scalar
+        Sample sizes ``>= 1``.
+    pmf : array_like of float, shape (T, K) or (K,)
+        Null pmf per row, or one for all rows.
+    alternative, method
+        As in :func:`discrete_ks`; ``"conover"`` sums the two one-sided tails at ``d``.
+
+    Returns
+    -------
+    ndarray of float, shape (T,)
+        ``P(D >= d)`` (``P(D+ >= d)``, ``P(D- >= d)``) under the null; 1 where ``d <= TOL``.
+    """
+    _check_options(alternative, method)
+    dd, nn = np.broadcast_arrays(_as_float_array(d, "d"), _as_float_array(n, "n"))
+    dd, nn = np.atleast_1d(dd), np.atleast_1d(nn)
+    if dd.ndim != 1:
+        raise ValueError(f"d and n must be scalars or 1-D, got shape {dd.shape}")
+    if not (np.isfinite(dd).all() and (dd >= 0).all()):
+        raise ValueError("d must be finite and non-negative")
+    if not np.isfinite(nn).all() or (nn != np.round(nn)).any() or (nn < 1).any():
+        raise ValueError("n must hold integers >= 1")
+    p = _check_pmf(_as_float_array(pmf, "pmf"), dd.size)
+    return _sf(dd.astype(np.float64), nn.astype(np.int64), p, alternative, method)
+
+
+def _check_options(alternative: str, method: str) -> None:
     if alternative not in _ALTERNATIVES:
         raise ValueError(f"alternative must be one of {_ALTERNATIVES}, got {alternative!r}")
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
-    c, p = _validate(counts, pmf)
-    cum = np.cumsum(c, axis=1)
-    n = cum[:, -1]
-    h = np.cumsum(p, axis=1)
-    dev = cum / n[:, None] - h
-    d_plus = np.maximum(dev.max(axis=1), 0.0)
-    d_minus = np.maximum((-dev).max(axis=1), 0.0)
-    d = np.maximum(d_plus, d_minus)
-    t = c.shape[0]
+
+
+def _sf(
+    d: NDArray[np.float64],
+    n: NDArray[np.int64],
+    p: NDArray[np.float64],
+    alternative: str,
+    method: str,
+) -> NDArray[np.float64]:
+    """Dispatch to :func:`_tail_prob`; Conover's two tails go through in one pass."""
+    t = d.size
     yes, no = np.ones(t, dtype=bool), np.zeros(t, dtype=bool)
     if alternative == "greater":
-        pval = _tail_prob(n, p, d_plus, yes, no)
-    elif alternative == "less":
-        pval = _tail_prob(n, p, d_minus, no, yes)
-    elif method == "exact":
-        pval = _tail_prob(n, p, d, yes, yes)
-    else:  # both one-sided tails at the common D in a single pass
-        both = _tail_prob(
-            np.concatenate([n, n]),
-            np.concatenate([p, p]),
-            np.concatenate([d, d]),
-            np.concatenate([yes, no]),
-            np.concatenate([no, yes]),
-        )
-        pval = np.minimum(both[:t] + both[t:], 1.0)
-    n = n.astype(np.int64)
-    for a in (d, d_plus, d_minus, pval, n):
-        a.flags.writeable = False
-    return DiscreteKSBatchResult(d, d_plus, d_minus, pval, n, method, alternative)
+        return _tail_prob(n, p, d, yes, no)
+    if alternative == "less":
+        return _tail_prob(n, p, d, no, yes)
+    if method == "exact":
+        return _tail_prob(n, p, d, yes, yes)
+    both = _tail_prob(
+        np.concatenate([n, n]),
+        np.concatenate([p, p]),
+        np.concatenate([d, d]),
+        np.concatenate([yes, no]),
+        np.concatenate([no, yes]),
+    )
+    return np.minimum(both[:t] + both[t:], 1.0)
 
 
 def _as_float_array(x: ArrayLike, name: str) -> NDArray[np.float64]:
@@ -242,22 +306,35 @@ def _as_float_array(x: ArrayLike, name: str) -> NDArray[np.float64]:
 def _validate(counts: ArrayLike, pmf: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """Check inputs up front, so that the recursion can assume well-formed rows."""
     c = _as_float_array(counts, "counts")
-    p = _as_float_array(pmf, "pmf")
     if c.ndim != 2:
         raise ValueError(f"counts must have shape (T, K), got {c.shape}")
-    t, k = c.shape
-    if k < 2:
-        raise ValueError(f"need K >= 2 categories, got K = {k}")
-    if p.ndim == 1:
-        p = np.broadcast_to(p, (t, p.shape[0]))
-    if p.ndim != 2 or p.shape != (t, k):
-        raise ValueError(f"pmf must have shape ({k},) or ({t}, {k}), got {p.shape}")
+    if c.shape[1] < 2:
+        raise ValueError(f"need K >= 2 categories, got K = {c.shape[1]}")
+    p = _check_pmf(_as_float_array(pmf, "pmf"), c.shape[0], c.shape[1])
     if not np.isfinite(c).all():
         raise ValueError("counts must be finite (no NaN or inf)")
     if (c < 0).any():
         raise ValueError("counts must be non-negative")
     if (c != np.round(c)).any():
         raise ValueError("counts must be integers")
+    ci = c.astype(np.int64)
+    zero = ci.sum(axis=1) == 0
+    if zero.any():
+        raise ValueError(f"every test needs n = sum(counts) >= 1; row {int(np.argmax(zero))} is 0")
+    return ci, p
+
+
+def _check_pmf(p: NDArray[np.float64], t: int, k: int | None = None) -> NDArray[np.float64]:
+    """The pmf as a (t, K) array, after the checks every caller needs."""
+    if p.ndim not in (1, 2):
+        raise ValueError(f"pmf must be 1-D or 2-D, got shape {p.shape}")
+    kk = p.shape[-1] if k is None else k
+    if p.ndim == 1:
+        p = np.broadcast_to(p, (t, p.shape[0]))
+    if p.shape != (t, kk):
+        raise ValueError(f"pmf must have shape ({kk},) or ({t}, {kk}), got {p.shape}")
+    if kk < 2:
+        raise ValueError(f"need K >= 2 categories, got K = {kk}")
     if not np.isfinite(p).all():
         raise ValueError("pmf must be finite (no NaN or inf)")
     if (p < 0).any():
@@ -268,11 +345,7 @@ def _validate(counts: ArrayLike, pmf: ArrayLike) -> tuple[NDArray[np.int64], NDA
         raise ValueError(
             f"pmf must sum to 1 within {PMF_SUM_TOL:g}; row {i} sums to {p[i].sum()!r}"
         )
-    ci = c.astype(np.int64)
-    zero = ci.sum(axis=1) == 0
-    if zero.any():
-        raise ValueError(f"every test needs n = sum(counts) >= 1; row {int(np.argmax(zero))} is 0")
-    return ci, np.ascontiguousarray(p)
+    return np.ascontiguousarray(p)
 
 
 def _tail_prob(
@@ -307,39 +380,142 @@ def _tail_prob(
     lo = np.where(h - (lo + 1) / nf >= thr, lo + 1, lo)
     lo = np.where(h - lo / nf < thr, lo - 1, lo)
     lo = np.where(lower[:, None], np.clip(lo, -1, nc), -1)
-    # Binomial view (band exits): q = p_k / P(category >= k), with 1 - q from the tail sums
-    # so that it stays accurate when q is close to 1.  Poisson view (moving the surviving
-    # mass): independent Poisson(n p_k) counts conditioned on their total being n.
+    res = np.empty(rows.size)
+    one = upper != lower
+    if one.any():
+        # A lower boundary is the upper one of the reversed categories (m -> n - m).
+        i = np.flatnonzero(one)
+        rev = lower[i]
+        pm = np.where(rev[:, None], pmf[i, ::-1], pmf[i])
+        bound = np.where(rev[:, None], nc[i] - lo[i, ::-1], hi[i])
+        res[i] = _one_sided(n[i], pm, bound)
+    i = np.flatnonzero(~one)
+    if i.size:
+        res[i] = _two_sided(n[i], pmf[i], lo[i], hi[i])
+    out[rows] = np.clip(res, 0.0, 1.0)
+    return out
+
+
+def _log_factorials(nmax: int, pad: int) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """``log x!`` at ``off + x``: ``+inf`` for ``x < 0`` so that impossible moves get
+    probability 0 without masks, and a finite twin for factorials with a plus sign."""
+    off = nmax + pad
+    lfx = np.full(2 * off + nmax + 1, np.inf)
+    lfx[off : off + nmax + 1] = special.gammaln(np.arange(nmax + 1, dtype=np.float64) + 1.0)
+    return lfx, np.where(np.isinf(lfx), 0.0, lfx), off
+
+
+def _poisson_rates(pmf: NDArray[np.float64], n: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Rates ``n p_k`` and remaining rates ``n P(category >= k)`` of the Poisson view, with
+    their logs (floored: log 0 would turn 0 * log 0 into NaN), stacked as (4, T, K)."""
     tail = np.cumsum(pmf[:, ::-1], axis=1)[:, ::-1]
-    scale = nf / tail[:, :1]
+    scale = n[:, None] / tail[:, :1]
+    lam, rest = scale * pmf, scale * tail
+    with np.errstate(divide="ignore"):
+        logs = [np.maximum(np.log(v), _LOG_TINY) for v in (lam, rest)]
+    return np.stack([lam, rest, *logs])
+
+
+def _blocks(key: NDArray[np.int64], w: NDArray[np.int64]) -> list[tuple[NDArray[np.intp], int]]:
+    """Rows grouped by ``key``, split so that a (rows, w, w) array stays within budget."""
+    order = np.argsort(key, kind="stable")
+    out = []
+    for grp in np.split(order, np.flatnonzero(np.diff(key[order])) + 1):
+        width = int(w[grp].max())
+        size = int(np.clip(_BUDGET // (width * width), 1, _MAX_ROWS))
+        out += [(grp[s : s + size], width) for s in range(0, grp.size, size)]
+    return out
+
+
+def _bucket(w: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Round widths up to 8 steps per octave: <= 12.5 % padding, few distinct groups."""
+    step = np.left_shift(1, np.maximum(np.floor(np.log2(w)).astype(np.int64) - 3, 0))
+    return -(-w // step) * step
+
+
+def _one_sided(
+    n: NDArray[np.int64], pmf: NDArray[np.float64], hi: NDArray[np.int64]
+) -> NDArray[np.float64]:
+    """P(m_k >= hi_k for some interior k), rows in absolute state coordinates 0..n.
+
+    With one boundary, every state below it is alive, so the band is as wide as ``n``;
+    instead of binomial tails, the Poisson convolution is carried over all targets up to
+    ``n`` and the mass beyond the boundary is absorbed with its weight
+    ``Pois(n - m; rest) / Pois(n; n)``: a sum of positive terms, no tails needed.
+    """
+    lam, rest, llam, lrest = _poisson_rates(pmf, n)
+    w = _bucket(n + 1)
+    lfx, _, off = _log_factorials(int(n.max()), 2 * int(w.max()) + 4)
+    res = np.empty(n.size)
+    for b, wb in _blocks(w, w):
+        res[b] = _one_sided_block(n[b], lam[b], llam[b], rest[b], lrest[b], hi[b], wb, lfx, off)
+    return res
+
+
+def _one_sided_block(
+    n: NDArray[np.int64],
+    lam: NDArray[np.float64],
+    llam: NDArray[np.float64],
+    rest: NDArray[np.float64],
+    lrest: NDArray[np.float64],
+    hi: NDArray[np.int64],
+    w: int,
+    lfx: NDArray[np.float64],
+    off: int,
+) -> NDArray[np.float64]:
+    """One block of :func:`_one_sided`; column ``j`` is the state ``m = j``."""
+    t, steps = hi.shape
+    cols = np.arange(w)
+    nc = n[:, None]
+    lpn = n * np.log(n) - n - lfx[off + n]  # log Pois(n; n)
+    f = np.zeros((t, w))
+    f[:, 0] = 1.0
+    absorbed = np.zeros(t)
+    for s in range(steps):
+        live = np.flatnonzero(f.any(axis=0))
+        if live.size == 0:
+            break
+        i1 = int(live[-1]) + 1
+        # new[j] = sum_{i < i1} f[i] Pois(j - i; lam) via a sliding window over the kernel.
+        kern = np.zeros((t, w + i1 - 1))
+        kern[:, i1 - 1 :] = np.exp(cols * llam[:, s, None] - lam[:, s, None] - lfx[off + cols])
+        view = sliding_window_view(kern, w, axis=1)[:, ::-1, :]  # view[t, i, j]
+        g = np.zeros((t, w))
+        # Source chunks reach only targets j >= c0: a few chunks skip most of the zero
+        # lower triangle of the transition.
+        chunk = int(np.clip(-(-i1 // 4), 16, max(16, _BUDGET // (t * w))))
+        for c0 in range(0, i1, chunk):
+            c1 = min(c0 + chunk, i1)
+            g[:, c0:] += np.matmul(f[:, None, c0:c1], view[:, c0:c1, c0:])[:, 0, :]
+        his = hi[:, s, None]
+        h0 = max(int(his.min()), 0)
+        r = nc - cols[h0:]
+        lw = r * lrest[:, s + 1, None] - (rest[:, s + 1] + lpn)[:, None] - lfx[off + r]
+        out = g[:, h0:] * np.exp(lw) * (cols[h0:] >= his)
+        absorbed += out.sum(axis=1)
+        f = g * (cols < his)
+    return absorbed
+
+
+def _two_sided(
+    n: NDArray[np.int64], pmf: NDArray[np.float64], lo: NDArray[np.int64], hi: NDArray[np.int64]
+) -> NDArray[np.float64]:
+    """P(m_k <= lo_k or m_k >= hi_k for some interior k), by the banded recursion."""
+    # Binomial view (band exits): q = p_k / P(category >= k), with 1 - q from the tail sums
+    # so that it stays accurate when q is close to 1.
+    tail = np.cumsum(pmf[:, ::-1], axis=1)[:, ::-1]
     with np.errstate(divide="ignore", invalid="ignore"):
         q = np.where(tail[:, :-1] > 0, pmf[:, :-1] / tail[:, :-1], 0.0).clip(0.0, 1.0)
         q1 = np.where(tail[:, :-1] > 0, tail[:, 1:] / tail[:, :-1], 1.0).clip(0.0, 1.0)
-        lam, rest = scale * pmf[:, :-1], scale * tail[:, :-1]
-        par = np.stack([q, q1, *(np.maximum(np.log(v), _LOG_TINY) for v in (q, q1, lam, rest))])
-    par = np.concatenate([par, lam[None], rest[None]])
-    wgrp = np.maximum(np.clip(hi - lo - 1, 0, None).max(axis=1), 1)
-    # Bucket wide bands (<= 12.5 % padding) to bound the number of groups; keep one-sided
-    # rows apart so that their blocks skip the other boundary's work.
-    step = np.left_shift(1, np.maximum(np.floor(np.log2(wgrp)).astype(np.int64) - 3, 0))
-    wgrp = -(-wgrp // step) * step
-    nmax, wmax = int(n.max()), int(wgrp.max())
-    off = nmax + 2 * wmax + 4
-    lfx = np.full(2 * off + nmax + 1, np.inf)  # log x! at off + x, +inf where x < 0
-    lfx[off : off + nmax + 1] = special.gammaln(np.arange(nmax + 1, dtype=np.float64) + 1.0)
-    lfp = np.where(np.isinf(lfx), 0.0, lfx)  # the same, finite, for terms with a plus sign
-    tables = (lfx, lfp, off)
-    res = np.empty(rows.size)
-    key = wgrp * 4 + upper * 2 + lower
-    order = np.argsort(key, kind="stable")
-    for grp in np.split(order, np.flatnonzero(np.diff(key[order])) + 1):
-        w = int(wgrp[grp[0]])
-        size = int(np.clip(_BUDGET // (w * w), 1, _MAX_ROWS))
-        for s0 in range(0, grp.size, size):
-            b = grp[s0 : s0 + size]
-            res[b] = _absorbed(n[b], par[:, b], lo[b], hi[b], w, tables)
-    out[rows] = np.clip(res, 0.0, 1.0)
-    return out
+        lq, l1q = (np.maximum(np.log(v), _LOG_TINY) for v in (q, q1))
+    lam, rest, llam, lrest = _poisson_rates(pmf, n)
+    par = np.stack([q, q1, lq, l1q, llam[:, :-1], lrest[:, :-1], lam[:, :-1], rest[:, :-1]])
+    w = _bucket(np.maximum(np.clip(hi - lo - 1, 0, None).max(axis=1), 1))
+    lfx, lfp, off = _log_factorials(int(n.max()), 2 * int(w.max()) + 4)
+    res = np.empty(n.size)
+    for b, wb in _blocks(w, w):
+        res[b] = _absorbed(n[b], par[:, b], lo[b], hi[b], wb, (lfx, lfp, off))
+    return res
 
 
 def _absorbed(
