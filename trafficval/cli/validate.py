@@ -1,0 +1,119 @@
+"""``trafficval validate``: KS-test drivers' actions against level-k policies."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Iterable, Sequence
+
+import pandas as pd
+
+from trafficval.cli.common import (
+    EXIT_OK,
+    add_config_arguments,
+    progress,
+    resolve_config,
+    run_guarded,
+)
+from trafficval.policy import Policy, PolicyError
+from trafficval.validate import ValidationError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="trafficval validate",
+        description="Compare every driver's actions in every visited state with each "
+        "policy (and the uniform baseline) by a discrete Kolmogorov-Smirnov test, and write "
+        "the results table: one row per driver x state x model x n_limit.",
+    )
+    p.add_argument(
+        "--steps",
+        required=True,
+        metavar="STEPS.parquet",
+        help="decision-step table (trafficval ingest)",
+    )
+    p.add_argument(
+        "--policies",
+        required=True,
+        metavar="DIR",
+        help="folder of level-*.npz/.json policies (trafficval train)",
+    )
+    p.add_argument(
+        "--method",
+        choices=("conover", "exact"),
+        default=None,
+        help="two-sided p-value (default: validate.method, conover)",
+    )
+    p.add_argument(
+        "--n-limit",
+        dest="n_limits",
+        type=int,
+        nargs="+",
+        default=None,
+        metavar="N",
+        help="visit limits (default: validate.n_limits, 1 3 5)",
+    )
+    p.add_argument(
+        "--truth",
+        default=None,
+        metavar="truth.csv",
+        help="generating level per driver (vehicle_id, level), adds true_level",
+    )
+    p.add_argument("--out", required=True, metavar="RESULTS.parquet", help="results table")
+    add_config_arguments(p)
+    return p
+
+
+def headline_rows(headline: pd.DataFrame) -> list[tuple[str, str]]:
+    """Mean per-driver percentage (and drivers) per model and set, one column per n_limit."""
+    limits = sorted(headline["n_limit"].unique())
+    rows = [("mean % modelled (drivers)", "  ".join(f"{'n_limit ' + str(x):>18}" for x in limits))]
+    for set_ in ("all", "common"):
+        sub = headline[headline["set"] == set_]
+        for model in sub["model"].cat.remove_unused_categories().cat.categories:
+            cells = []
+            for lim in limits:
+                r = sub[(sub["model"] == model) & (sub["n_limit"] == lim)]
+                cells.append(
+                    f"{r['mean_pct'].iloc[0]:7.1f} ({int(r['drivers'].iloc[0]):>7,})"
+                    if len(r)
+                    else f"{'-':>18}"
+                )
+            rows.append((f"{set_}: {model}", "  ".join(f"{c:>18}" for c in cells)))
+    return rows
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+
+    def body() -> int:
+        from trafficval.validate import validate_files, write_results
+
+        t0 = time.perf_counter()
+        config, _ = resolve_config(
+            args, {"validate": {"method": args.method, "n_limits": args.n_limits}}
+        )
+        vcfg = config.validate
+
+        def bar(models: Iterable[Policy]) -> Iterable[Policy]:
+            return progress(list(models), quiet=args.quiet, desc="validate", unit="model")
+
+        val = validate_files(args.steps, args.policies, vcfg, truth_path=args.truth, progress=bar)
+        write_results(val, args.out)
+        if not args.quiet:
+            res = val.results
+            drivers = len(res[["location", "period", "vehicle_id"]].drop_duplicates())
+            print(f"trafficval validate -> {args.out}")
+            print(
+                f"  {drivers:,} drivers, {len(res):,} comparisons, models "
+                f"{', '.join(res['model'].cat.categories)}; {vcfg.method} p-values, alpha "
+                f"{vcfg.alpha:g}, floor {vcfg.floor:g} (driver floored: {vcfg.floor_driver}),"
+                f" {time.perf_counter() - t0:.1f} s"
+            )
+            rows = headline_rows(val.headline)
+            width = max(len(k) for k, _ in rows)
+            for k, v in rows:
+                print(f"  {k:<{width}}  {v}")
+        return EXIT_OK
+
+    return run_guarded(body, known=(PolicyError, ValidationError))

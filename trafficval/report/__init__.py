@@ -1,0 +1,250 @@
+"""The validation report: a results table becomes figures, a web page and tables.
+
+``trafficval report`` writes into ``reports/<name>/``:
+
+* ``index.html``: self-contained (figures embedded as base64 PNG, inline CSS);
+* ``summary.md``: the same text and tables, figures linked;
+* ``<figure>.png``: every figure;
+* ``<table>.csv``: the headline table, the fair comparisons, the per-driver summary
+  and, with the decision steps, the action and state-component shares.
+
+The report is a list of sections. A section builder is a function
+``ReportContext -> list[Section]`` (empty when it has nothing to show); the page is
+the concatenation of :data:`DEFAULT_SECTIONS`. Two builders are planned and have
+their slot already: ``training_diagnostics`` (reward/entropy curves the trainer saves
+beside the policies; the policy files are in ``ctx.meta["inputs"]["policies"]``) and
+``recovery`` (when the results carry ``true_level``: acceptance of the generating
+level, confusion matrix true level x best-accepted level). Replace their stub in
+:mod:`trafficval.report.sections` or pass ``sections=`` to :func:`build_report`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from trafficval import __version__
+from trafficval.artifacts import file_sha256, write_text_atomic
+from trafficval.config import ReportConfig, SpacesConfig
+from trafficval.validate import ValidationError, alpha_of, comparisons, headline, summarize
+
+
+@dataclass
+class FigureItem:
+    """One figure: ``name`` is the PNG's file stem, ``png`` its bytes."""
+
+    name: str
+    caption: str
+    png: bytes
+
+
+@dataclass
+class TableItem:
+    """One table; written as ``<name>.csv`` when ``csv`` (with full precision)."""
+
+    name: str
+    caption: str
+    frame: pd.DataFrame
+    digits: int = 1
+    csv: bool = True
+
+
+@dataclass
+class Section:
+    """A part of the report; ``paragraphs`` are plain text (escaped when rendered)."""
+
+    key: str
+    title: str
+    paragraphs: list[str] = field(default_factory=list)
+    tables: list[TableItem] = field(default_factory=list)
+    figures: list[FigureItem] = field(default_factory=list)
+    html: str = ""  # trusted extra markup, for builders that need more than the above
+    extra_csv: list[TableItem] = field(default_factory=list)  # CSV only, not shown
+
+
+@dataclass
+class ReportContext:
+    """Everything a section builder may read."""
+
+    results: pd.DataFrame
+    meta: dict[str, Any]
+    summary: pd.DataFrame
+    headline: pd.DataFrame
+    comparisons: pd.DataFrame
+    config: ReportConfig
+    spaces: SpacesConfig | None = None
+    steps: pd.DataFrame | None = None
+    steps_meta: dict[str, Any] | None = None
+    inputs: dict[str, str] = field(default_factory=dict)  # report input file -> SHA-256
+
+    @property
+    def n_limits(self) -> list[int]:
+        return sorted(int(v) for v in self.summary["n_limit"].unique())
+
+    @property
+    def models(self) -> list[str]:
+        return [str(m) for m in self.results["model"].cat.categories]
+
+    @property
+    def levels(self) -> dict[str, int]:
+        return {m["name"]: int(m["level"]) for m in self.meta.get("models", [])} or {
+            str(k): int(v)
+            for k, v in self.results.groupby("model", observed=True)["level"].first().items()
+        }
+
+
+SectionBuilder = Callable[[ReportContext], list[Section]]
+
+
+@dataclass
+class ReportFiles:
+    """Paths of what :func:`build_report` wrote."""
+
+    out_dir: Path
+    html: Path
+    markdown: Path
+    figures: list[Path]
+    tables: list[Path]
+
+
+def make_context(
+    results: pd.DataFrame,
+    meta: dict[str, Any],
+    *,
+    config: ReportConfig | None = None,
+    steps: pd.DataFrame | None = None,
+    steps_meta: dict[str, Any] | None = None,
+    inputs: dict[str, str] | None = None,
+) -> ReportContext:
+    """Summaries of a results table (recomputed, so the report needs only that file)."""
+    levels = {m["name"]: int(m["level"]) for m in meta.get("models", [])} or None
+    summary = summarize(results, alpha=alpha_of(meta), levels=levels)
+    spaces = None
+    for src in (meta.get("config", {}), (steps_meta or {}).get("config", {})):
+        if "spaces" in src:
+            spaces = SpacesConfig(**src["spaces"])
+            break
+    return ReportContext(
+        results=results,
+        meta=meta,
+        summary=summary,
+        headline=headline(summary),
+        comparisons=comparisons(summary),
+        config=config or ReportConfig(),
+        spaces=spaces,
+        steps=steps,
+        steps_meta=steps_meta,
+        inputs=dict(inputs or {}),
+    )
+
+
+def default_sections() -> list[SectionBuilder]:
+    """The report's sections, in page order (see the module docstring)."""
+    from trafficval.report import sections as s
+
+    return [
+        s.overview,
+        s.headline_tables,
+        s.per_n_limit,
+        s.data,
+        s.training_diagnostics,
+        s.recovery,
+        s.provenance,
+    ]
+
+
+def build_report(
+    ctx: ReportContext,
+    out_dir: str | Path,
+    *,
+    sections: Sequence[SectionBuilder] | None = None,
+) -> ReportFiles:
+    """Render every section and write the page, the Markdown, the PNGs and the CSVs."""
+    from trafficval.report.html import render_html, render_markdown
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    built: list[Section] = []
+    for builder in sections if sections is not None else default_sections():
+        built += builder(ctx)
+    figures, tables = [], []
+    for sec in built:
+        for f in sec.figures:
+            path = out / f"{f.name}.png"
+            path.write_bytes(f.png)
+            figures.append(path)
+        for t in [*sec.tables, *sec.extra_csv]:
+            if t.csv:
+                path = out / f"{t.name}.csv"
+                write_text_atomic(path, t.frame.to_csv(index=False))
+                tables.append(path)
+    subtitle = (
+        f"trafficval {__version__}; results made by trafficval "
+        f"{ctx.meta.get('trafficval_version', '?')} on {ctx.meta.get('created_utc', '?')}"
+    )
+    html_path, md_path = out / "index.html", out / "summary.md"
+    write_text_atomic(html_path, render_html(ctx.config.title, subtitle, built))
+    write_text_atomic(md_path, render_markdown(ctx.config.title, subtitle, built))
+    mode = _file_mode()
+    for path in [html_path, md_path, *tables]:  # atomic writes make 0600 files; a report
+        path.chmod(mode)  # is meant to be read (served, shared) like the PNGs beside it
+    return ReportFiles(out, html_path, md_path, figures, tables)
+
+
+def _file_mode() -> int:
+    """The mode a plain new file gets under the current umask."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+def write_report(
+    results_path: str | Path,
+    out_dir: str | Path,
+    *,
+    steps_path: str | Path | None = None,
+    config: ReportConfig | None = None,
+) -> ReportFiles:
+    """Read a results file (and optionally the decision steps) and build the report."""
+    from trafficval.dataset import read_steps
+    from trafficval.validate import read_results
+
+    results, meta = read_results(results_path)
+    inputs = {str(results_path): file_sha256(results_path)}
+    steps = steps_meta = None
+    if steps_path is not None:
+        try:
+            steps, steps_meta = read_steps(steps_path)
+        except ValueError as exc:
+            raise ValidationError(str(exc)) from None
+        inputs[str(steps_path)] = file_sha256(steps_path)
+    ctx = make_context(
+        results, meta, config=config, steps=steps, steps_meta=steps_meta, inputs=inputs
+    )
+    return build_report(ctx, out_dir)
+
+
+def config_rows(obj: Any) -> list[tuple[str, str]]:
+    """``(setting, value)`` rows of a settings dataclass or dict."""
+    d = dataclasses.asdict(obj) if dataclasses.is_dataclass(obj) else dict(obj)  # type: ignore[arg-type]
+    return [(str(k), str(v)) for k, v in d.items()]
+
+
+__all__ = [
+    "FigureItem",
+    "ReportContext",
+    "ReportFiles",
+    "Section",
+    "SectionBuilder",
+    "TableItem",
+    "build_report",
+    "default_sections",
+    "make_context",
+    "write_report",
+]

@@ -1,0 +1,350 @@
+"""The report's section builders (``ReportContext -> list[Section]``), in page order.
+
+References
+----------
+Albaba et al. (2019), Sec. V and Figs. 3-5; Conover (1972) for the p-values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import platform
+
+import numpy as np
+import pandas as pd
+
+from trafficval import __version__
+from trafficval.report import FigureItem, ReportContext, Section, TableItem, config_rows
+from trafficval.report import figures as fg
+from trafficval.spaces import ACTION_NAMES, N_ACTIONS, SLOT_NAMES
+from trafficval.validate import COMBINED, COMBINED_BONFERRONI, DRIVER_KEYS
+
+
+def _figure(ctx: ReportContext, name: str, caption: str, fig: fg.Figure) -> FigureItem:
+    return FigureItem(name, caption, fg.to_png(fig, ctx.config.dpi))
+
+
+def _vcfg(ctx: ReportContext) -> dict[str, object]:
+    return dict(ctx.meta.get("config", {}).get("validate", {}))
+
+
+def overview(ctx: ReportContext) -> list[Section]:
+    v = _vcfg(ctx)
+    n_drivers = len(ctx.results[list(DRIVER_KEYS)].drop_duplicates())
+    levels = [m for m, lv in ctx.levels.items() if lv >= 1]
+    paras = [
+        f"{n_drivers:,} drivers; models: {', '.join(ctx.models)}; n_limit: "
+        f"{', '.join(map(str, ctx.n_limits))}. For every driver, every state the driver "
+        "visited and every model, the driver's 7 action counts in that state are tested "
+        f"with the discrete Kolmogorov-Smirnov test ({v.get('method', '?')} p-values) against "
+        "the model's action distribution; a state is successfully modelled when the test "
+        f"does not reject at alpha = {v.get('alpha', '?')} (Albaba et al. 2019).",
+        "A state is compared only if the driver was in it at least n_limit times and the "
+        "model visited it at least n_limit times in training (the uniform baseline, 1/7 per "
+        f"action, has no training visits, so only the driver's filter applies). Action "
+        f"probabilities below {v.get('floor', '?')} are raised to it and renormalised, for the "
+        "model"
+        + (
+            " and for the driver (the paper's procedure)"
+            if v.get("floor_driver", True)
+            else " only (textbook test)"
+        )
+        + ".",
+        f"Level-k combined: a state counts as modelled if at least one of {', '.join(levels)} "
+        "is not rejected, among the states compared for at least one level. That gives it "
+        f"{len(levels)} chances against the baseline's one. Two adjustments are reported "
+        f"beside it. {COMBINED_BONFERRONI} tests each level at alpha / {len(levels)} "
+        "(Bonferroni): a smaller alpha makes rejections rarer, so this percentage is at least "
+        "the combined one; it bounds the chance of rejecting a true level anywhere in the "
+        "family, it does not take away the extra chances. The common set (states compared "
+        "for every model) makes all models count the same states. The like-for-like "
+        "comparison, one test per state for each side, is a single level against the uniform "
+        "baseline on the common set.",
+    ]
+    if ctx.steps is None:
+        paras.append(
+            "The data figures (gaps, accelerations, action and state shares) need "
+            "the decision-step table: run trafficval report with --steps."
+        )
+    return [Section("overview", "What is compared", paras)]
+
+
+def _side_by_side(df: pd.DataFrame, keys: list[str], cols: dict[str, str]) -> pd.DataFrame:
+    """One row per ``keys``; the columns of set 'all' then of set 'common'."""
+    parts = []
+    for set_ in ("all", "common"):
+        sub = df[df["set"] == set_].set_index(keys)[list(cols)]
+        parts.append(sub.rename(columns={c: f"{set_}: {n}" for c, n in cols.items()}))
+    out = parts[0].join(parts[1], how="outer").reset_index()
+    if "model" in out:
+        order = {m: i for i, m in enumerate(df["model"].cat.categories)}
+        out = out.sort_values(
+            [k for k in keys if k != "model"] + ["model"],
+            key=lambda c: c.map(order) if c.name == "model" else c,
+        )
+    return out.reset_index(drop=True)
+
+
+def headline_tables(ctx: ReportContext) -> list[Section]:
+    cols = {
+        "drivers": "drivers",
+        "compared_states": "states",
+        "pooled_pct": "pooled %",
+        "mean_pct": "mean %",
+        "median_pct": "median %",
+    }
+    per = []
+    for lim in ctx.n_limits:
+        sub = _side_by_side(ctx.headline[ctx.headline["n_limit"] == lim], ["model"], cols)
+        per.append(TableItem(f"headline_n{lim}", f"n_limit = {lim}", sub, csv=False))
+    comp = ctx.comparisons.assign(
+        better=100 * ctx.comparisons["better"], worse=100 * ctx.comparisons["worse"]
+    )
+    comp_t = _side_by_side(
+        comp,
+        ["n_limit", "model"],
+        {
+            "drivers": "drivers",
+            "mean_diff_pct": "mean diff (pp)",
+            "better": "better (% drivers)",
+            "worse": "worse (% drivers)",
+        },
+    )
+    paras = [
+        "Per n_limit and model: drivers with at least one compared state, compared states, "
+        "the pooled percentage modelled (all states together) and the mean and median of "
+        "the drivers' percentages. 'all': each model's own compared states; 'common': only "
+        "states compared for every model. All rows, with modelled-state counts, are in "
+        "headline.csv; the per-driver numbers in summary.csv.",
+        "Model - uniform: per-driver differences of the percentages in percentage points "
+        "(pp), over drivers compared with both, and the shares of drivers for which the "
+        f"model is better or worse (comparisons.csv). {COMBINED} on 'all' is the paper's "
+        "comparison; a single level on 'common' is the like-for-like one.",
+    ]
+    comp_item = TableItem("comparisons_wide", "Model - uniform, per driver", comp_t, csv=False)
+    csv = [
+        TableItem("headline", "", ctx.headline),
+        TableItem("comparisons", "", ctx.comparisons),
+        TableItem("summary", "", ctx.summary),
+    ]
+    return [Section("headline", "Headline", paras, tables=[*per, comp_item], extra_csv=csv)]
+
+
+def _wide(ctx: ReportContext, lim: int, set_: str) -> pd.DataFrame:
+    s = ctx.summary[(ctx.summary["n_limit"] == lim) & (ctx.summary["set"] == set_)]
+    return s.set_index([*DRIVER_KEYS, "model"])["pct"].unstack("model")
+
+
+def per_n_limit(ctx: ReportContext) -> list[Section]:
+    out = []
+    levels = [m for m, lv in sorted(ctx.levels.items(), key=lambda kv: kv[1]) if lv >= 0]
+    for lim in ctx.n_limits:
+        wide, common = _wide(ctx, lim, "all"), _wide(ctx, lim, "common")
+        figs = [
+            _figure(
+                ctx,
+                f"levels_n{lim}",
+                f"n_limit = {lim}: per-driver percentage of compared states successfully "
+                "modelled, for each level; each line is the drivers sorted by their "
+                "percentage.",
+                fg.sorted_percentages(wide, levels, f"Each level, n_limit = {lim}"),
+            ),
+            _figure(
+                ctx,
+                f"uniform_n{lim}",
+                f"n_limit = {lim}: the same for the uniform baseline (level-k combined "
+                "dashed, for reference).",
+                fg.sorted_percentages(
+                    wide,
+                    ["uniform", COMBINED],
+                    f"Uniform baseline, n_limit = {lim}",
+                    reference=COMBINED,
+                ),
+            ),
+        ]
+        diffs = []
+        if COMBINED in wide and "uniform" in wide:
+            diffs.append(
+                (
+                    "combined − uniform (all states)",
+                    wide[COMBINED] - wide["uniform"],
+                    fg.model_color(COMBINED),
+                )
+            )
+        if COMBINED in common and "uniform" in common:
+            diffs.append(
+                (
+                    "combined − uniform (common set)",
+                    common[COMBINED] - common["uniform"],
+                    "0.25",
+                )
+            )
+        figs.append(
+            _figure(
+                ctx,
+                f"difference_n{lim}",
+                f"n_limit = {lim}: per-driver difference of the percentages, level-k combined "
+                "minus uniform (filled: green where combined is better), and the same on the "
+                "common set of states (dashed).",
+                fg.difference(diffs, f"Combined − uniform, n_limit = {lim}"),
+            )
+        )
+        figs.append(
+            _figure(
+                ctx,
+                f"histogram_n{lim}",
+                f"n_limit = {lim}: distribution of the drivers' percentages, level-k combined "
+                "and uniform.",
+                fg.histogram(wide, [COMBINED, "uniform"], f"Drivers' percentages, n_limit = {lim}"),
+            )
+        )
+        out.append(Section(f"n-limit-{lim}", f"n_limit = {lim}", figures=figs))
+    return out
+
+
+def _component_table(steps: pd.DataFrame) -> pd.DataFrame:
+    rows = []
+    for comp, suffix in (("distance", "distance"), ("motion", "motion")):
+        for slot in SLOT_NAMES:
+            v = steps[f"{slot}_{suffix}"].to_numpy(np.int64)
+            rows.append((comp, slot, *(100.0 * np.bincount(v, minlength=3)[:3] / max(v.size, 1))))
+    v = steps["lane_position"].to_numpy(np.int64)
+    rows.append(
+        ("lane position", "ego lane", *(100.0 * np.bincount(v, minlength=3)[:3] / max(v.size, 1)))
+    )
+    return pd.DataFrame(rows, columns=["component", "slot", "class_0", "class_1", "class_2"])
+
+
+def data(ctx: ReportContext) -> list[Section]:
+    if ctx.steps is None:
+        return []
+    steps = ctx.steps
+    spaces = ctx.spaces
+    if spaces is None:
+        from trafficval.config import SpacesConfig
+
+        spaces = SpacesConfig()
+    act = steps["action"].to_numpy(np.int64)
+    shares = pd.Series(
+        100.0 * np.bincount(act, minlength=N_ACTIONS) / max(act.size, 1), index=list(ACTION_NAMES)
+    )
+    comps = _component_table(steps)
+    longitudinal = act < 5
+    figs = [
+        _figure(
+            ctx,
+            "front_gap",
+            "Front gap at the start of each decision step, with the "
+            f"distance classes (close < {spaces.close_m:g} m <= nominal <= "
+            f"{spaces.far_m:g} m < far; absent or beyond {spaces.sight_m:g} m: far).",
+            fg.front_gaps(steps["front_gap_m"].to_numpy(np.float64), spaces),
+        ),
+        _figure(
+            ctx,
+            "acceleration",
+            "Mean acceleration over each decision step that is "
+            "not a lane change, with the action-class boundaries.",
+            fg.accelerations(steps["accel_mps2"].to_numpy(np.float64)[longitudinal], spaces),
+        ),
+        _figure(
+            ctx,
+            "actions",
+            "Share of each action among all decision steps.",
+            fg.action_shares(shares),
+        ),
+        _figure(
+            ctx,
+            "state_components",
+            "Share of each class of each state component (numbers: %).",
+            fg.state_components(comps.set_index(["component", "slot"])),
+        ),
+    ]
+    act_t = pd.DataFrame(
+        {
+            "action": list(ACTION_NAMES),
+            "steps": np.bincount(act, minlength=7),
+            "share_pct": shares.to_numpy(),
+        }
+    )
+    paras = [
+        f"{len(steps):,} decision steps of "
+        f"{len(steps[list(DRIVER_KEYS)].drop_duplicates()):,} drivers."
+    ]
+    return [
+        Section(
+            "data",
+            "The data",
+            paras,
+            figures=figs,
+            tables=[
+                TableItem("actions", "Actions", act_t),
+                TableItem(
+                    "state_components",
+                    "State components (% of steps; "
+                    "class 0/1/2 = close/nominal/far, approaching/stable/"
+                    "distancing, leftmost/middle/rightmost)",
+                    comps,
+                ),
+            ],
+        )
+    ]
+
+
+def training_diagnostics(ctx: ReportContext) -> list[Section]:
+    """Extension point: reward/entropy curves saved beside the policies by the trainer.
+
+    The policy files used are listed in ``ctx.meta["inputs"]["policies"]`` (paths and
+    SHA-256); return a Section with their curves once the trainer writes them.
+    """
+    return []
+
+
+def recovery(ctx: ReportContext) -> list[Section]:
+    """Extension point: recovery of the generating level when ``true_level`` is present.
+
+    To show: acceptance of the generating level (share of compared states where the
+    true level is not rejected, per n_limit) and the confusion matrix true level x
+    best-accepted level (highest p-value among the levels), from ``ctx.results``.
+    """
+    return []
+
+
+def provenance(ctx: ReportContext) -> list[Section]:
+    m = ctx.meta
+    rows = [
+        ("report made by", f"trafficval {__version__} (Python {platform.python_version()})"),
+        (
+            "results made by",
+            f"trafficval {m.get('trafficval_version', '?')} on "
+            f"{m.get('created_utc', '?')} (Python {m.get('python', '?')}, numpy "
+            f"{m.get('numpy', '?')}, scipy {m.get('scipy', '?')})",
+        ),
+    ]
+    rows += [(f"validate.{k}", v) for k, v in config_rows(_vcfg(ctx))]
+    if ctx.spaces is not None:
+        rows += [(f"spaces.{k}", v) for k, v in config_rows(dataclasses.asdict(ctx.spaces))]
+    rows += [(f"report.{k}", v) for k, v in config_rows(ctx.config)]
+    files = [(path, sha) for path, sha in ctx.inputs.items()]
+    inputs = m.get("inputs", {})
+    if "steps" in inputs:
+        files.append((f"steps: {inputs['steps'].get('path')}", inputs["steps"].get("sha256")))
+        for f in inputs["steps"].get("metadata", {}).get("inputs", []) or []:
+            files.append((f"  NGSIM: {f.get('name')}", f.get("sha256")))
+    for p in inputs.get("policies", []):
+        files.append((f"policy: {p.get('path')}", p.get("sha256")))
+    if "truth" in inputs:
+        files.append((f"truth: {inputs['truth'].get('path')}", inputs["truth"].get("sha256")))
+    if not files:
+        files.append(("(no input files recorded)", ""))
+    tables = [
+        TableItem(
+            "settings",
+            "Settings and software",
+            pd.DataFrame(rows, columns=["setting", "value"]),
+            csv=False,
+        ),
+        TableItem(
+            "inputs", "Inputs (SHA-256)", pd.DataFrame(files, columns=["file", "sha256"]), csv=False
+        ),
+    ]
+    return [Section("provenance", "Settings, software and inputs", tables=tables)]
