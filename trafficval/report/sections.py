@@ -76,6 +76,9 @@ def _side_by_side(df: pd.DataFrame, keys: list[str], cols: dict[str, str]) -> pd
         sub = df[df["set"] == set_].set_index(keys)[list(cols)]
         parts.append(sub.rename(columns={c: f"{set_}: {n}" for c, n in cols.items()}))
     out = parts[0].join(parts[1], how="outer").reset_index()
+    for c in out.columns:  # counts stay integers (the outer join made them float)
+        if str(c).endswith((": drivers", ": states")):
+            out[c] = out[c].astype("Int64")
     if "model" in out:
         order = {m: i for i, m in enumerate(df["model"].cat.categories)}
         out = out.sort_values(
