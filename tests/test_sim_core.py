@@ -1,0 +1,424 @@
+"""The batched core: kinematics, ring, lane changes, collisions, seeding, drivers, reward."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from trafficval.config import RewardConfig, SimConfig, SpacesConfig
+from trafficval.policy import Policy, load_policy, save_policy, uniform_policy
+from trafficval.scene import find_neighbours
+from trafficval.sim.core import (
+    EXTERNAL,
+    BatchedGenerator,
+    BatchedSim,
+    PolicyDriver,
+    advance,
+    assign,
+    mixture_assignment,
+    spawn_generators,
+)
+from trafficval.sim.level0 import (
+    Level0Driver,
+    level0_actions,
+    level0_policy,
+    level0_probs,
+    level0_rule,
+)
+from trafficval.sim.reward import EFFORT, reward_terms
+from trafficval.spaces import Action, Distance, Motion, Slot, StateSpace, observe
+
+SP = SpacesConfig()
+CFG = SimConfig()
+VMIN, VMAX, L = CFG.v_min_mps, CFG.v_max_mps, CFG.road_length_m
+
+
+def small_sim(n: int = 5, n_envs: int = 1, **kw: object) -> BatchedSim:
+    return BatchedSim(n_envs, sim=SimConfig(n_vehicles=n), seed=0, **kw)  # type: ignore[arg-type]
+
+
+def full(sim: BatchedSim, action: int) -> np.ndarray:
+    return np.full((sim.n_envs, sim.n_vehicles), action, dtype=np.int64)
+
+
+# ---------------------------------------------------------------- kinematics
+def test_advance_free_motion_is_the_design_kinematics() -> None:
+    disp, v = advance(np.array([10.0, 20.0]), np.array([0.5, -2.0]), 1.0, VMIN, VMAX)
+    np.testing.assert_allclose(disp, [10.0 + 0.25, 20.0 - 1.0])
+    np.testing.assert_allclose(v, [10.5, 18.0])
+
+
+def test_advance_clamp_accelerates_to_the_bound_then_cruises() -> None:
+    v0, a = VMAX - 0.5, 2.0
+    t_star = 0.5 / a
+    disp, v = advance(v0, a, 1.0, VMIN, VMAX)
+    assert v == pytest.approx(VMAX)
+    assert disp == pytest.approx(v0 * t_star + a * t_star**2 / 2 + VMAX * (1 - t_star))
+    disp, v = advance(VMIN + 1.0, -4.0, 1.0, VMIN, VMAX)  # hard brake to the floor
+    assert v == pytest.approx(VMIN)
+    assert disp == pytest.approx((VMIN + 1.0) * 0.25 - 2.0 * 0.25**2 + VMIN * 0.75)
+    disp, v = advance(VMAX, 1.0, 1.0, VMIN, VMAX)  # already at the bound
+    assert (disp, v) == (pytest.approx(VMAX), pytest.approx(VMAX))
+
+
+def test_advance_frames_lie_on_one_motion() -> None:
+    """Position is the integral of the clamped speed at every frame (numerically)."""
+    tau = np.linspace(0.0, 1.0, 1001)
+    disp, v = advance(VMAX - 1.0, 3.7, tau, VMIN, VMAX)
+    np.testing.assert_allclose(np.gradient(disp, tau)[1:-1], v[1:-1], atol=2e-3)
+    assert np.all(v <= VMAX) and np.all(np.diff(disp) > 0)
+
+
+def test_step_applies_sampled_acceleration_with_kinematics() -> None:
+    sim = small_sim()
+    sim.set_state(
+        y=[0.0, 100.0, 200.0, 300.0, 400.0], v=[12.0, 14.0, 16.0, 18.0, 20.0], lane=[1, 2, 3, 4, 5]
+    )
+    acts = np.array([[0, 1, 2, 3, 4]])
+    res = sim.step(acts)
+    a = res.accel_mps2
+    assert 0.5 <= a[0, 1] <= 2.5 and -2.5 <= a[0, 2] <= -0.5
+    assert a[0, 3] >= 3.5 and a[0, 4] <= -3.5
+    np.testing.assert_allclose(sim.v, res.v_mps + a)
+    np.testing.assert_allclose(sim.y, res.y_m + res.v_mps + a / 2)
+    np.testing.assert_array_equal(sim.lane, res.lane)
+    assert not res.clamped.any() and not res.collided.any()
+    np.testing.assert_array_equal(res.observed_actions, acts)
+
+
+def test_clamped_step_is_flagged_and_classified_from_the_realised_motion() -> None:
+    sim = small_sim()
+    sim.set_state(y=[0.0, 100.0, 200.0, 300.0, 400.0], v=VMAX, lane=[1, 2, 3, 4, 5])
+    res = sim.step(full(sim, Action.ACCELERATE))
+    assert res.clamped.all()
+    np.testing.assert_allclose(sim.v, VMAX)
+    np.testing.assert_allclose(sim.y, np.mod(res.y_m + VMAX, L))
+    assert (res.observed_actions == Action.MAINTAIN).all()
+
+
+# ---------------------------------------------------------------- ring
+def test_ring_wraps_positions_and_neighbours_across_the_seam() -> None:
+    sim = small_sim(n=2)
+    obs = sim.set_state(y=[595.0, 5.0], v=[20.0, 15.0], lane=[3, 3])
+    assert obs.gap_m[0, 0, Slot.FRONT] == pytest.approx(10.0)
+    assert obs.front_distance[0, 0] == Distance.CLOSE
+    assert obs.motion[0, 0, Slot.FRONT] == Motion.APPROACHING
+    assert obs.front[0, 0] == 1 and obs.front[0, 1] == 0  # the leader sees the follower ahead
+    sim.set_state(y=[590.0, 300.0], v=[20.0, 15.0], lane=[1, 5])
+    sim.step(full(sim, Action.MAINTAIN))
+    assert 0.0 <= sim.y[0, 0] < 20.0  # crossed the seam
+    assert sim.y[0, 0] == pytest.approx(np.mod(590.0 + 20.0, L), abs=0.2)
+
+
+# ---------------------------------------------------------------- lane changes
+def test_lane_change_keeps_speed_and_moves_one_lane() -> None:
+    sim = small_sim(n=2)
+    sim.set_state(y=[0.0, 300.0], v=[15.0, 15.0], lane=[2, 4])
+    res = sim.step(np.array([[Action.MOVE_LEFT, Action.MOVE_RIGHT]]))
+    np.testing.assert_array_equal(sim.lane, [[1, 5]])
+    np.testing.assert_allclose(sim.v, 15.0)
+    np.testing.assert_allclose(sim.y, [[15.0, 315.0]])
+    np.testing.assert_array_equal(res.observed_actions, [[Action.MOVE_LEFT, Action.MOVE_RIGHT]])
+    assert not res.blocked.any()
+
+
+def test_lane_change_off_the_road_does_nothing_but_costs_effort() -> None:
+    sim = small_sim(n=2)
+    sim.set_state(y=[0.0, 300.0], v=[15.0, 15.0], lane=[1, 5])
+    res = sim.step(np.array([[Action.MOVE_LEFT, Action.MOVE_RIGHT]]))
+    np.testing.assert_array_equal(sim.lane, [[1, 5]])
+    assert res.blocked.all()
+    np.testing.assert_array_equal(res.observed_actions, Action.MAINTAIN)
+    np.testing.assert_allclose(res.terms.effort, -1.0)
+
+
+# ---------------------------------------------------------------- collisions
+def test_overlap_at_the_end_of_the_step_is_a_collision() -> None:
+    sim = small_sim(n=3)
+    sim.set_state(y=[100.0, 106.0, 300.0], v=[20.0, 15.0, 15.0], lane=[2, 2, 2])
+    res = sim.step(full(sim, Action.MAINTAIN))
+    np.testing.assert_array_equal(res.collided, [[True, True, False]])
+    np.testing.assert_allclose(res.terms.collision, [[-1.0, -1.0, 0.0]])
+
+
+def test_pass_through_within_the_step_is_a_collision_even_across_the_seam() -> None:
+    sim = small_sim(n=4)
+    # 0 passes 1 in lane 1 (ends 10 m ahead, no overlap); 2 passes 3 across the seam
+    sim.set_state(y=[100.0, 102.0, 595.0, 597.0], v=[24.0, VMIN, 24.0, VMIN], lane=[1, 1, 4, 4])
+    res = sim.step(full(sim, Action.MAINTAIN))
+    end_gap = (res.y_m[0, 0] + 24.0) - (res.y_m[0, 1] + VMIN)
+    assert end_gap > CFG.vehicle_length_m
+    assert res.collided.all()
+
+
+def test_lane_change_into_a_vehicle_collides_and_neighbours_do_not() -> None:
+    sim = small_sim(n=4)
+    sim.set_state(y=[100.0, 101.0, 300.0, 330.0], v=15.0, lane=[2, 3, 2, 3])
+    res = sim.step(np.array([[Action.MOVE_RIGHT, 0, Action.MOVE_RIGHT, 0]]))
+    np.testing.assert_array_equal(res.collided, [[True, True, False, False]])
+
+
+def _brute_force_collisions(res, sim: BatchedSim) -> np.ndarray:  # type: ignore[no-untyped-def]
+    disp, _ = advance(res.v_mps, res.accel_mps2, sim.sim.step_s, VMIN, VMAX)
+    y1 = np.mod(res.y_m + disp, L)
+    out = np.zeros(res.y_m.shape, dtype=bool)
+    for b in range(sim.n_envs):
+        for i, j in itertools.combinations(range(sim.n_vehicles), 2):
+            if res.lane_end[b, i] != res.lane_end[b, j]:
+                continue
+            d1w = np.mod(y1[b, i] - y1[b, j] + L / 2, L) - L / 2
+            d0 = np.mod(res.y_m[b, i] - res.y_m[b, j] + L / 2, L) - L / 2
+            d1 = d0 + disp[b, i] - disp[b, j]
+            if abs(d1w) < sim.sim.vehicle_length_m or d0 * d1 < 0:
+                out[b, [i, j]] = True
+    return out
+
+
+def test_collision_test_matches_brute_force_on_dense_random_scenes() -> None:
+    rng = np.random.default_rng(7)
+    sim = BatchedSim(3, sim=SimConfig(n_vehicles=60), seed=1)
+    n_hits = 0
+    for _ in range(15):
+        sim.set_state(
+            y=rng.uniform(0, L, (3, 60)),
+            v=rng.uniform(VMIN, VMAX, (3, 60)),
+            lane=rng.integers(1, 6, (3, 60)),
+        )
+        res = sim.step(rng.integers(0, 7, (3, 60)))
+        expected = _brute_force_collisions(res, sim)
+        np.testing.assert_array_equal(res.collided, expected)
+        n_hits += int(expected.sum())
+    assert n_hits > 50  # the scenes did exercise collisions
+
+
+def test_colliders_are_replaced_without_overlap_at_the_mean_speed() -> None:
+    sim = small_sim(n=40)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        res = sim.step(rng.integers(0, 7, (1, 40)))
+        if res.collided.any():
+            vbar = res.v_end_mps.mean()
+            np.testing.assert_allclose(sim.v[res.collided], vbar)
+            for ln in range(1, 6):
+                ys = np.sort(sim.y[0][sim.lane[0] == ln])
+                if ys.size > 1:
+                    gaps = np.diff(np.append(ys, ys[0] + L))
+                    assert gaps.min() >= CFG.vehicle_length_m - 1e-9
+            return
+    pytest.fail("no collision happened")
+
+
+# ---------------------------------------------------------------- placement, seeding
+def test_initial_placement_is_balanced_without_overlaps() -> None:
+    sim = BatchedSim(4, seed=11)
+    counts = np.stack([np.bincount(sim.lane[b], minlength=6)[1:] for b in range(4)])
+    assert counts.min() == counts.max() == 25
+    for b, ln in itertools.product(range(4), range(1, 6)):
+        ys = np.sort(sim.y[b][sim.lane[b] == ln])
+        assert np.diff(np.append(ys, ys[0] + L)).min() >= 2 * CFG.vehicle_length_m - 1e-9
+    assert VMIN <= sim.v.min() and sim.v.max() <= VMAX
+    assert abs(sim.v.mean() - CFG.v_init_mean_mps) < 0.5
+
+
+def _run(n_envs: int, seed: int, steps: int = 15) -> list[np.ndarray]:
+    sim = BatchedSim(n_envs, seed=seed, drivers=[PolicyDriver(uniform_policy(SP))])
+    out = []
+    for _ in range(steps):
+        r = sim.step()
+        out.append(np.stack([sim.y, sim.v, sim.lane, r.actions, r.reward]))
+    return out
+
+
+def test_same_seed_same_run_and_env_b_does_not_depend_on_b() -> None:
+    a, b = _run(3, 42), _run(3, 42)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    wide = _run(5, 42)
+    for x, y in zip(a, wide, strict=True):
+        np.testing.assert_array_equal(x[:, :3], y[:, :3])
+    other = _run(3, 43)
+    assert not np.array_equal(a[-1], other[-1])
+
+
+def test_batched_generator_rows_are_the_generators_own_streams() -> None:
+    bg = BatchedGenerator(spawn_generators(5, 3))
+    draws = [bg.standard_normal((3, 4)), bg.uniform(1.0, 2.0, (3, 4)), bg.random((3,))]
+    alone = spawn_generators(5, 3)[2]
+    np.testing.assert_array_equal(draws[0][2], alone.standard_normal(4))
+    np.testing.assert_array_equal(draws[1][2], alone.uniform(1.0, 2.0, 4))
+    assert draws[2][2] == alone.random()
+    with pytest.raises(ValueError):
+        bg.random((2, 4))
+
+
+def test_sorted_rows_give_the_shared_neighbour_search_results() -> None:
+    """The core feeds find_neighbours pre-sorted rows: same scene as unsorted input."""
+    rng = np.random.default_rng(5)
+    sim = BatchedSim(4, seed=2)
+    y, v, ln = (
+        rng.uniform(0, L, (4, 125)),
+        rng.uniform(VMIN, VMAX, (4, 125)),
+        rng.integers(1, 6, (4, 125)),
+    )
+    obs = sim.set_state(y, v, ln)
+    g = np.repeat(np.arange(4), 125)
+    nb = find_neighbours(g, ln.ravel(), y.ravel(), v.ravel(), ring_length_m=L)
+    d, m, _, st = observe(nb.gap_m, nb.closing_mps, ln.ravel(), SP)
+    np.testing.assert_array_equal(obs.states.ravel(), st)
+    np.testing.assert_array_equal(obs.distance.reshape(-1, 5), d)
+    np.testing.assert_array_equal(obs.motion.reshape(-1, 5), m)
+    np.testing.assert_array_equal(obs.gap_m.reshape(-1, 5), nb.gap_m)
+    np.testing.assert_array_equal(obs.closing_mps.reshape(-1, 5), nb.closing_mps)
+    front = np.where(nb.index[:, 0] >= 0, nb.index[:, 0] % 125, -1)
+    np.testing.assert_array_equal(obs.front.ravel(), front)
+
+
+# ---------------------------------------------------------------- drivers, assignment
+def test_external_vehicles_take_the_callers_actions() -> None:
+    asg = assign(2, 30, external=[0])
+    sim = BatchedSim(2, sim=SimConfig(n_vehicles=30), assignment=asg, seed=3)
+    with pytest.raises(ValueError, match="external"):
+        sim.step()
+    res = sim.step(external=np.array([[Action.HARD_DECELERATE], [Action.ACCELERATE]]))
+    np.testing.assert_array_equal(res.actions[:, 0], [Action.HARD_DECELERATE, Action.ACCELERATE])
+    np.testing.assert_array_equal(res.actions[:, 1:], level0_actions(res.states[:, 1:], SP))
+    assert (sim.levels[:, 0] == -1).all() and (sim.levels[:, 1:] == 0).all()
+    assert (sim.assignment[:, 0] == EXTERNAL).all()
+
+
+def test_mixture_assignment_has_exact_counts() -> None:
+    asg = mixture_assignment(3, 125, [0.5, 0.3, 0.2], np.random.default_rng(0), external=[0])
+    for b in range(3):
+        assert (asg[b, 0] == EXTERNAL) and sorted(np.bincount(asg[b, 1:])) == [25, 37, 62]
+    assert not np.array_equal(asg[0], asg[1])
+
+
+def test_policy_driver_samples_the_table() -> None:
+    size = StateSpace(SP).size
+    probs = np.zeros((size, 7))
+    probs[:, Action.MAINTAIN] = 1.0
+    probs[7, :] = [0.1, 0.0, 0.2, 0.0, 0.3, 0.0, 0.4]
+    pol = Policy(level=2, probs=probs, visits=np.zeros(size, np.int64), spaces=SP)
+    drv = PolicyDriver(pol)
+    rng = np.random.default_rng(0)
+    acts = drv.act(np.full(200_000, 7), rng)
+    freq = np.bincount(acts, minlength=7) / acts.size
+    np.testing.assert_allclose(freq, probs[7], atol=0.005)
+    assert drv.act(np.arange(7).reshape(1, 7), rng).tolist() == [[0] * 7]
+    assert drv.level == 2
+
+
+# ---------------------------------------------------------------- level-0
+LEVEL0_EXPECTED = {
+    (Distance.CLOSE, Motion.APPROACHING): Action.HARD_DECELERATE,
+    (Distance.NOMINAL, Motion.APPROACHING): Action.DECELERATE,
+    (Distance.CLOSE, Motion.STABLE): Action.DECELERATE,
+    (Distance.NOMINAL, Motion.DISTANCING): Action.ACCELERATE,
+    (Distance.FAR, Motion.APPROACHING): Action.ACCELERATE,
+    (Distance.FAR, Motion.STABLE): Action.ACCELERATE,
+    (Distance.FAR, Motion.DISTANCING): Action.ACCELERATE,
+    (Distance.NOMINAL, Motion.STABLE): Action.MAINTAIN,
+    (Distance.CLOSE, Motion.DISTANCING): Action.MAINTAIN,
+}
+
+
+@pytest.mark.parametrize(("front", "expected"), list(LEVEL0_EXPECTED.items()))
+def test_level0_rule_on_every_front_class(front: tuple[int, int], expected: int) -> None:
+    assert level0_rule(front[0], front[1]).item() == expected
+
+
+def test_level0_over_all_states_depends_on_the_front_slot_only() -> None:
+    space = StateSpace(SP)
+    s = np.arange(space.size)
+    d, m, _ = space.decode(s)
+    acts = level0_actions(s, SP)
+    want = np.array(
+        [LEVEL0_EXPECTED[(Distance(a), Motion(b))] for a, b in zip(d[:, 0], m[:, 0], strict=True)]
+    )
+    np.testing.assert_array_equal(acts, want)
+    probs = level0_probs(SP)
+    np.testing.assert_array_equal(probs.argmax(axis=1), acts)
+    assert np.all(probs.sum(axis=1) == 1.0)
+    np.testing.assert_array_equal(Level0Driver(SP).act(s[:100], None), acts[:100])
+
+
+def test_level0_policy_is_a_valid_policy_file(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    pol = load_policy(save_policy(level0_policy(SP), tmp_path / "level-0"), spaces=SP)
+    assert pol.level == 0 and pol.label == "level-0"
+    rng = np.random.default_rng(1)
+    s = rng.integers(0, StateSpace(SP).size, 500)
+    np.testing.assert_array_equal(PolicyDriver(pol).act(s, rng), level0_actions(s, SP))
+
+
+# ---------------------------------------------------------------- reward
+def test_reward_terms_by_construction() -> None:
+    cfg = RewardConfig()
+    t = reward_terms(
+        collided=np.array([True, False, False, False]),
+        v_mps=np.array([10.0, 20.0, 15.0, 15.0]),
+        v_mean_mps=np.array(15.0),
+        front_distance=np.array([Distance.CLOSE, Distance.NOMINAL, Distance.FAR, Distance.FAR]),
+        actions=np.array(
+            [Action.MAINTAIN, Action.ACCELERATE, Action.HARD_DECELERATE, Action.MOVE_LEFT]
+        ),
+        config=cfg,
+    )
+    np.testing.assert_array_equal(t.collision, [-1, 0, 0, 0])
+    np.testing.assert_allclose(t.speed, [-1 / 3, -1 / 3, 0, 0])
+    np.testing.assert_array_equal(t.distance, [-1, 0, 1, 1])
+    np.testing.assert_array_equal(t.effort, [0, -0.25, -0.5, -1])
+    np.testing.assert_allclose(
+        t.total, 1000 * t.collision + t.speed + 4 * t.distance + 10 * t.effort
+    )
+    assert EFFORT.tolist() == [0, -0.25, -0.25, -0.5, -0.5, -1, -1]
+
+
+def test_step_reward_uses_the_state_after_the_step_and_the_env_mean_speed() -> None:
+    sim = BatchedSim(2, seed=9, drivers=[PolicyDriver(uniform_policy(SP))])
+    for _ in range(3):
+        res = sim.step()
+        vbar = res.v_end_mps.mean(axis=1, keepdims=True)
+        np.testing.assert_allclose(res.terms.speed, -np.abs(res.v_end_mps - vbar) / vbar)
+        np.testing.assert_array_equal(res.terms.distance, res.observation.front_distance - 1)
+        np.testing.assert_array_equal(res.terms.effort, EFFORT[res.actions])
+        np.testing.assert_array_equal(res.terms.collision, -res.collided.astype(float))
+        np.testing.assert_array_equal(res.observation.states, sim.observation.states)
+
+
+def _lane_gaps(ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    ys = np.sort(ys)
+    if ys.size == 0:
+        return np.array([0.0]), np.array([L])
+    return ys, np.diff(np.append(ys, ys[0] + L))
+
+
+def test_colliders_go_to_the_middle_of_the_largest_gap_of_their_lane() -> None:
+    """Each collider (in vehicle order) halves the largest gap of its lane, or the env's."""
+    rng = np.random.default_rng(4)
+    sim = small_sim(n=60)
+    checked = 0
+    for _ in range(10):
+        sim.set_state(
+            y=rng.uniform(0, L, (1, 60)),
+            v=rng.uniform(VMIN, VMAX, (1, 60)),
+            lane=rng.integers(1, 6, (1, 60)),
+        )
+        res = sim.step(rng.integers(0, 7, (1, 60)))
+        placed = ~res.collided[0]
+        for i in np.flatnonzero(res.collided[0]):
+            per_lane = {
+                ln: _lane_gaps(sim.y[0, placed & (sim.lane[0] == ln)]) for ln in range(1, 6)
+            }
+            rear, gaps = per_lane[int(sim.lane[0, i])]
+            k = int(np.argmin(np.abs(np.mod(rear + gaps / 2, L) - sim.y[0, i])))
+            assert np.mod(rear[k] + gaps[k] / 2, L) == pytest.approx(sim.y[0, i], abs=1e-9)
+            env_max = max(g.max() for _, g in per_lane.values())
+            assert gaps[k] == pytest.approx(gaps.max()) or gaps[k] == pytest.approx(env_max)
+            if gaps[k] < env_max - 1e-9:
+                assert gaps[k] >= 2 * CFG.vehicle_length_m
+            assert sim.v[0, i] == pytest.approx(res.v_end_mps.mean())
+            placed[i] = True
+            checked += 1
+    assert checked > 20

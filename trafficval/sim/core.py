@@ -1,0 +1,708 @@
+"""The batched ring-road core: B independent environments x N vehicles as numpy arrays.
+
+Each environment is a straight road of ``n_lanes`` lanes closed into a ring of
+``road_length_m`` (so the density stays constant without inflow/outflow
+models). Vehicles are points at their front bumper ``y`` in [0, L) with a
+length, a speed and a 1-based lane (1 = leftmost). One call of
+:meth:`BatchedSim.step` is one decision step of ``step_s`` seconds for every
+vehicle of every environment:
+
+1. every vehicle picks an action: from its :class:`Driver` (level-0 rule, a
+   tabular :class:`~trafficval.policy.Policy`, ...) or, for vehicles assigned
+   :data:`EXTERNAL`, from the caller (the learner);
+2. the action samples an acceleration (:func:`trafficval.spaces.sample_acceleration`);
+   a lane change keeps the speed (a = 0) and the lane id changes within the step;
+   a lane change off the road (left of lane 1, right of the last lane) does
+   nothing: the vehicle keeps its lane (its reward is still charged E = -1);
+3. kinematics (DESIGN.md): ``x += v dt + a dt^2/2``, ``v += a dt``, with the speed
+   clamped to ``[v_min, v_max]`` *consistently*: if the bound is reached at
+   ``t* < dt`` the vehicle accelerates until ``t*`` and cruises at the bound
+   afterwards (:func:`advance`), so position and speed never disagree and the
+   NGSIM export can interpolate the same motion frame by frame;
+4. collisions: two vehicles collide if they end the step in the same lane and
+   overlap (front-bumper distance < vehicle length) or passed through each
+   other (their order along the lane differs between start and end, a lane
+   changer counted in its target lane for the whole step). Every vehicle involved
+   gets C = -1 and is then re-placed at the middle of the largest gap of a
+   random lane of its environment (of the whole environment if that gap is
+   shorter than two vehicle lengths), at the environment's mean speed;
+5. the scene: the neighbours of all B*N vehicles by :func:`trafficval.scene.find_neighbours`
+   on the ring and the state ids by :func:`trafficval.spaces.observe`, the one
+   implementation the NGSIM ingest uses too (after re-placement: it is the state
+   the step leads to);
+6. the reward (:mod:`trafficval.sim.reward`): S from the speed reached at the end
+   of the motion against the environment's mean of those speeds (before
+   re-placement), D from the front slot of the new state, E from the chosen action.
+
+Random numbers come from one :class:`numpy.random.Generator` per environment,
+spawned from ``SeedSequence(seed)``; environment ``b`` draws only from its own
+generator, so its trajectory does not depend on how many environments run beside it.
+
+The hot path has no Python loop over vehicles: one stable argsort by (env, lane,
+position) per step serves the collision test (prefix max / suffix min over the
+sorted start positions), the re-placement (gaps per lane) and feeds
+:func:`find_neighbours` with rows already in its sort order, which makes it
+about three times faster than unsorted input (same results, see the tests).
+Python loops remain over environments (one draw call per generator, so the
+streams stay per environment) and over re-placement rounds (the largest number
+of colliders in one environment in that step).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from trafficval.config import RewardConfig, SimConfig, SpacesConfig
+from trafficval.policy import Policy
+from trafficval.scene import find_neighbours
+from trafficval.sim.level0 import Level0Driver
+from trafficval.sim.reward import RewardTerms, reward_terms
+from trafficval.spaces import (
+    Action,
+    Slot,
+    StateSpace,
+    classify_action,
+    observe,
+    sample_acceleration,
+)
+
+IntArray = npt.NDArray[np.int64]
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+EXTERNAL = -1
+"""Assignment value of a vehicle whose actions the caller gives (the learner)."""
+
+
+class RandomSource(Protocol):
+    """What drivers and :func:`sample_acceleration` draw from: a Generator or a batch of them."""
+
+    def random(self, size: Any = ...) -> Any: ...
+
+    def standard_normal(self, size: Any = ...) -> Any: ...
+
+    def uniform(self, low: Any = ..., high: Any = ..., size: Any = ...) -> Any: ...
+
+
+class Driver(Protocol):
+    """A driver model: state ids (any shape) to action ids of the same shape."""
+
+    @property
+    def level(self) -> int:
+        """Level-k of the model (the truth a synthetic run records), -1 if none."""
+        ...
+
+    def act(self, states: IntArray, rng: RandomSource) -> IntArray: ...
+
+
+def spawn_generators(
+    seed: int | np.random.SeedSequence | None, n: int
+) -> list[np.random.Generator]:
+    """``n`` independent generators; the b-th does not depend on ``n``."""
+    ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+    return [np.random.default_rng(child) for child in ss.spawn(n)]
+
+
+class BatchedGenerator:
+    """A :class:`RandomSource` whose draws of shape ``(B, ...)`` take row b from generator b.
+
+    Shared code that takes one generator (``sample_acceleration``, drivers) can then
+    serve all environments in one vectorised call while each environment's stream
+    stays its own: row b sees exactly the draws it would see alone.
+    """
+
+    def __init__(self, generators: Sequence[np.random.Generator]) -> None:
+        self.generators = list(generators)
+
+    def _rows(
+        self, draw: Callable[[np.random.Generator, tuple[int, ...]], Any], size: Any
+    ) -> FloatArray:
+        shape = self._shape(size)
+        out = np.empty(shape)
+        for b, g in enumerate(self.generators):
+            out[b] = draw(g, shape[1:])
+        return out
+
+    def _shape(self, size: Any) -> tuple[int, ...]:
+        if isinstance(size, (int, np.integer)):
+            shape: tuple[int, ...] = (int(size),)
+        else:
+            shape = tuple(int(s) for s in size)
+        if not shape or shape[0] != len(self.generators):
+            raise ValueError(
+                f"draws must have shape (B, ...) with B = {len(self.generators)}, got {shape}"
+            )
+        return shape
+
+    def random(self, size: Any = None) -> FloatArray:
+        out = np.empty(self._shape(size))
+        for b, g in enumerate(self.generators):
+            g.random(out=out[b : b + 1])
+        return out
+
+    def standard_normal(self, size: Any = None) -> FloatArray:
+        out = np.empty(self._shape(size))
+        for b, g in enumerate(self.generators):
+            g.standard_normal(out=out[b : b + 1])
+        return out
+
+    def uniform(self, low: Any = 0.0, high: Any = 1.0, size: Any = None) -> FloatArray:
+        return self._rows(lambda g, s: g.uniform(low, high, s), size)
+
+
+class PolicyDriver:
+    """A :class:`Driver` that samples ``a ~ pi(.|s)`` from a tabular policy.
+
+    Sampling is a vectorised inverse CDF: one uniform per vehicle against the
+    cumulative row of its state (precomputed once, the last column forced to 1).
+    """
+
+    def __init__(self, policy: Policy) -> None:
+        cdf = np.cumsum(np.asarray(policy.probs, dtype=np.float64), axis=1)
+        cdf /= cdf[:, -1:]
+        self._cdf = np.ascontiguousarray(cdf[:, :-1])
+        self.policy = policy
+        self.spaces = policy.spaces
+
+    @property
+    def level(self) -> int:
+        return int(self.policy.level)
+
+    @property
+    def name(self) -> str:
+        return self.policy.label
+
+    def act(self, states: IntArray, rng: RandomSource) -> IntArray:
+        s = np.asarray(states, dtype=np.int64)
+        u = np.asarray(rng.random(s.shape), dtype=np.float64)
+        return (self._cdf[s] <= u[..., None]).sum(axis=-1, dtype=np.int64)
+
+
+def driver_for(policy: Policy | None, spaces: SpacesConfig) -> Driver:
+    """Level-0 rule for ``None`` (or a policy named level-0 without table), else the policy."""
+    return Level0Driver(spaces) if policy is None else PolicyDriver(policy)
+
+
+def assign(
+    n_envs: int, n_vehicles: int, *, driver: int = 0, external: Sequence[int] = ()
+) -> IntArray:
+    """An assignment where every vehicle follows ``driver`` except the ``external`` columns."""
+    out = np.full((n_envs, n_vehicles), driver, dtype=np.int64)
+    out[:, list(external)] = EXTERNAL
+    return out
+
+
+def mixture_assignment(
+    n_envs: int,
+    n_vehicles: int,
+    weights: Sequence[float],
+    rng: np.random.Generator,
+    *,
+    external: Sequence[int] = (),
+) -> IntArray:
+    """A random assignment with an exact known mixture of drivers in every environment.
+
+    Driver ``k`` gets ``round(weights[k] * n)`` of the ``n`` non-external vehicles
+    (largest remainders), placed at random columns by ``rng``.
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    if w.ndim != 1 or w.size == 0 or w.min() < 0 or w.sum() <= 0:
+        raise ValueError(f"weights must be non-negative with a positive sum, got {list(weights)}")
+    free = np.setdiff1d(np.arange(n_vehicles), np.asarray(external, dtype=np.int64))
+    share = w / w.sum() * free.size
+    counts = np.floor(share).astype(np.int64)
+    counts[np.argsort(-(share - counts), kind="stable")[: free.size - counts.sum()]] += 1
+    labels = np.repeat(np.arange(w.size), counts)
+    out = np.full((n_envs, n_vehicles), EXTERNAL, dtype=np.int64)
+    for b in range(n_envs):  # once per run, not per step
+        out[b, free] = rng.permutation(labels)
+    return out
+
+
+def advance(
+    v0: npt.ArrayLike, a: npt.ArrayLike, tau: npt.ArrayLike, v_min: float, v_max: float
+) -> tuple[FloatArray, FloatArray]:
+    """Displacement and speed after ``tau`` s of acceleration ``a`` from ``v0``, speed clamped.
+
+    ``v(t) = clip(v0 + a t, v_min, v_max)`` and the displacement is its integral:
+    the vehicle accelerates until the bound is reached at ``t*``, then cruises. This
+    single function serves the core (``tau = dt``) and the NGSIM export (``tau`` on
+    the 10 Hz frame grid), so the frames lie exactly on the simulated motion.
+    """
+    v = np.asarray(v0, dtype=np.float64)
+    acc = np.asarray(a, dtype=np.float64)
+    t = np.asarray(tau, dtype=np.float64)
+    bound = np.where(acc > 0, v_max, v_min)
+    t_hit = np.divide(
+        bound - v, acc, out=np.full(np.broadcast(v, acc).shape, np.inf), where=acc != 0
+    )
+    t_free = np.minimum(np.maximum(t_hit, 0.0), t)
+    v_end = np.clip(v + acc * t_free, v_min, v_max)
+    disp = v * t_free + 0.5 * acc * t_free * t_free + v_end * (t - t_free)
+    return disp, v_end
+
+
+class Observation:
+    """The scene of every vehicle at a decision instant, arrays of shape (B, N[, 5]).
+
+    The scene code works on rows sorted by (env, lane, position); ``states`` is put
+    back in (env, vehicle) order at once, the other arrays only when first read
+    (most training steps need only the states and the front distance class).
+    """
+
+    def __init__(self, shape: tuple[int, int], order: IntArray, sorted_: dict[str, Any]) -> None:
+        self._shape = shape
+        self._order = order
+        self._sorted = sorted_
+        self.states: IntArray = self._unsort("states")
+
+    def _unsort(self, name: str) -> Any:
+        src = self._sorted[name]
+        out = np.empty_like(src)
+        out[self._order] = src
+        return out.reshape(self._shape + src.shape[1:])
+
+    @cached_property
+    def distance(self) -> IntArray:
+        """Distance class per slot, (B, N, 5)."""
+        return self._unsort("distance")  # type: ignore[no-any-return]
+
+    @cached_property
+    def motion(self) -> IntArray:
+        """Motion class per slot, (B, N, 5)."""
+        return self._unsort("motion")  # type: ignore[no-any-return]
+
+    @cached_property
+    def lane_position(self) -> IntArray:
+        return self._unsort("lane_position")  # type: ignore[no-any-return]
+
+    @cached_property
+    def gap_m(self) -> FloatArray:
+        """Gap per slot (NaN if absent), (B, N, 5)."""
+        return self._unsort("gap_m")  # type: ignore[no-any-return]
+
+    @cached_property
+    def closing_mps(self) -> FloatArray:
+        return self._unsort("closing_mps")  # type: ignore[no-any-return]
+
+    @cached_property
+    def front(self) -> IntArray:
+        """Vehicle index (within the env) of the front neighbour, -1 if none."""
+        return self._unsort("front")  # type: ignore[no-any-return]
+
+    @cached_property
+    def front_distance(self) -> IntArray:
+        """Distance class of the front slot, (B, N)."""
+        return self._unsort("front_distance")  # type: ignore[no-any-return]
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one decision step did, arrays of shape (B, N).
+
+    ``states``/``y_m``/``v_mps``/``lane`` are the start of the step; ``actions`` the
+    chosen actions (E is charged on these); ``observed_actions`` what the data
+    classifier (:func:`classify_action`) says of the realised motion, i.e. what an
+    NGSIM ingest of the run recovers; they differ when a speed bound bites
+    (``clamped``), a lane change is off the road (``blocked``) or a sampled maintain
+    lands at ``|a| >= maintain_mps2``. ``v_end_mps``/``lane_end`` are the end of the
+    motion, before colliders are re-placed; ``observation`` is the scene after it.
+    """
+
+    states: IntArray
+    actions: IntArray
+    observed_actions: IntArray
+    accel_mps2: FloatArray
+    y_m: FloatArray
+    v_mps: FloatArray
+    lane: IntArray
+    v_end_mps: FloatArray
+    lane_end: IntArray
+    blocked: BoolArray
+    clamped: BoolArray
+    collided: BoolArray
+    reward: FloatArray
+    terms: RewardTerms
+    observation: Observation
+
+
+class BatchedSim:
+    """B ring roads x N vehicles stepped together (see the module docstring).
+
+    Parameters
+    ----------
+    n_envs : int
+        Number of independent environments B.
+    drivers : sequence of Driver, optional
+        The driver models; default one level-0 driver.
+    assignment : array of int, shape (B, N), optional
+        Index into ``drivers`` of each vehicle's model, or :data:`EXTERNAL` for a
+        vehicle whose actions the caller gives to :meth:`step`. Default: all 0.
+    seed : int or SeedSequence, optional
+        Root seed; environment b uses child b of ``SeedSequence(seed)``.
+    sim, spaces, reward : configs
+        Settings sections (defaults if omitted).
+    external_level : int
+        Level recorded in :attr:`levels` for external vehicles.
+    """
+
+    def __init__(
+        self,
+        n_envs: int = 1,
+        *,
+        drivers: Sequence[Driver] | None = None,
+        assignment: npt.ArrayLike | None = None,
+        seed: int | np.random.SeedSequence | None = None,
+        sim: SimConfig | None = None,
+        spaces: SpacesConfig | None = None,
+        reward: RewardConfig | None = None,
+        external_level: int = -1,
+    ) -> None:
+        self.sim = sim or SimConfig()
+        self.spaces = spaces or SpacesConfig()
+        self.reward_config = reward or RewardConfig()
+        if self.sim.n_lanes != self.spaces.n_lanes:
+            raise ValueError(
+                f"sim.n_lanes = {self.sim.n_lanes} but spaces.n_lanes = {self.spaces.n_lanes}"
+            )
+        reach = (self.sim.v_max_mps - self.sim.v_min_mps) * self.sim.step_s
+        if self.sim.road_length_m <= 2.0 * (reach + self.sim.vehicle_length_m):
+            raise ValueError("sim.road_length_m too short for the collision test on the ring")
+        self.n_envs = int(n_envs)
+        self.n_vehicles = self.sim.n_vehicles
+        if self.n_envs < 1:
+            raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+        self.drivers: list[Driver] = list(drivers) if drivers else [Level0Driver(self.spaces)]
+        for d in self.drivers:
+            dsp = getattr(d, "spaces", self.spaces)
+            if dsp != self.spaces:
+                raise ValueError(f"driver {getattr(d, 'name', d)!r} has another state space")
+        shape = (self.n_envs, self.n_vehicles)
+        asg = np.zeros(shape, np.int64) if assignment is None else np.asarray(assignment, np.int64)
+        if asg.shape != shape:
+            raise ValueError(f"assignment must have shape {shape}, got {asg.shape}")
+        if asg.min() < EXTERNAL or asg.max() >= len(self.drivers):
+            raise ValueError(f"assignment values must be in -1..{len(self.drivers) - 1}")
+        self.assignment = asg
+        self.external: BoolArray = asg == EXTERNAL
+        ext_counts = self.external.sum(axis=1)
+        self._ext_uniform = bool(np.all(ext_counts == ext_counts[0]))
+        level_of = np.array([d.level for d in self.drivers] + [external_level], dtype=np.int64)
+        self.levels: IntArray = level_of[asg]  # the truth: vehicle -> driver level
+        self.state_space = StateSpace(self.spaces)
+        self._env_of_row = np.repeat(np.arange(self.n_envs, dtype=np.int64), self.n_vehicles)
+        self._seg_base = self._env_of_row.reshape(shape) * self.sim.n_lanes
+        self.t = 0
+        self.y: FloatArray = np.zeros(shape)
+        self.v: FloatArray = np.zeros(shape)
+        self.lane: IntArray = np.ones(shape, dtype=np.int64)
+        self._generators: list[np.random.Generator] = []
+        self._brng = BatchedGenerator([])
+        self.observation: Observation
+        self.reset(seed)
+
+    # ------------------------------------------------------------------ setup
+    @property
+    def generators(self) -> list[np.random.Generator]:
+        """The per-environment generators (env b draws only from the b-th)."""
+        return self._generators
+
+    def reset(self, seed: int | np.random.SeedSequence | None = None) -> Observation:
+        """New random placement of every environment; reseed if ``seed`` is given.
+
+        Without a seed the generators continue their streams (a new episode of the
+        same run); the first reset of a sim built without a seed draws OS entropy.
+        """
+        if seed is not None or not self._generators:
+            ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+            self.seed: int | Sequence[int] = ss.entropy  # type: ignore[assignment]
+            self._generators = spawn_generators(ss, self.n_envs)
+            self._brng = BatchedGenerator(self._generators)
+        for b, rng in enumerate(self._generators):  # per env, once per episode
+            self.y[b], self.v[b], self.lane[b] = self._place(rng)
+        self.t = 0
+        self.observation = self._observe()
+        return self.observation
+
+    def set_state(self, y: npt.ArrayLike, v: npt.ArrayLike, lane: npt.ArrayLike) -> Observation:
+        """Impose positions, speeds and lanes (shape (B, N)), e.g. a hand-made scenario.
+
+        Positions are taken modulo the ring, speeds must lie within the bounds and
+        lanes on the road; the scene is recomputed. The random streams are untouched.
+        """
+        cfg = self.sim
+        shape = (self.n_envs, self.n_vehicles)
+        yy = np.mod(np.broadcast_to(np.asarray(y, dtype=np.float64), shape), cfg.road_length_m)
+        vv = np.broadcast_to(np.asarray(v, dtype=np.float64), shape).copy()
+        ll = np.broadcast_to(np.asarray(lane, dtype=np.int64), shape).copy()
+        if vv.min() < cfg.v_min_mps - 1e-12 or vv.max() > cfg.v_max_mps + 1e-12:
+            raise ValueError("speeds must lie within [v_min_mps, v_max_mps]")
+        if ll.min() < 1 or ll.max() > cfg.n_lanes:
+            raise ValueError(f"lanes must be in 1..{cfg.n_lanes}")
+        self.y, self.v, self.lane = yy.copy(), vv, ll
+        self.observation = self._observe()
+        return self.observation
+
+    def _place(self, rng: np.random.Generator) -> tuple[FloatArray, FloatArray, IntArray]:
+        """Random non-overlapping placement of one environment.
+
+        Lanes get ``N / n_lanes`` vehicles each (the remainder to random lanes);
+        within a lane the front bumpers are random with at least
+        ``min(2 * length, L / n)`` between consecutive ones (so no two overlap) and a
+        random rotation of the ring. Speeds ~ N(v_init_mean, v_init_sd) clipped to
+        the speed bounds.
+        """
+        cfg = self.sim
+        n, nl, L = self.n_vehicles, cfg.n_lanes, cfg.road_length_m
+        counts = np.full(nl, n // nl, dtype=np.int64)
+        counts[rng.permutation(nl)[: n % nl]] += 1
+        lane = rng.permutation(np.repeat(np.arange(1, nl + 1, dtype=np.int64), counts))
+        y = np.zeros(n)
+        for ln in range(1, nl + 1):  # lanes, not vehicles
+            idx = np.flatnonzero(lane == ln)
+            k = idx.size
+            if k == 0:
+                continue
+            spacing = min(2.0 * cfg.vehicle_length_m, L / k)
+            pts = np.sort(rng.uniform(0.0, L - k * spacing, k)) + spacing * np.arange(k)
+            y[idx] = np.mod(pts + rng.uniform(0.0, L), L)
+        v = np.clip(
+            rng.normal(cfg.v_init_mean_mps, cfg.v_init_sd_mps, n), cfg.v_min_mps, cfg.v_max_mps
+        )
+        return y, v, lane
+
+    # ------------------------------------------------------------------ stepping
+    def choose(
+        self, actions: npt.ArrayLike | None = None, external: npt.ArrayLike | None = None
+    ) -> IntArray:
+        """Actions of every vehicle: given ones (>= 0) win, the rest from the drivers.
+
+        Each driver acts on the states of all B x N vehicles and its actions are
+        kept where it is assigned: a driver's random draws per step then do not
+        depend on the assignment, and a gather over all vehicles costs little.
+        """
+        shape = (self.n_envs, self.n_vehicles)
+        given = np.full(shape, -1, np.int64) if actions is None else np.array(actions, np.int64)
+        if given.shape != shape:
+            raise ValueError(f"actions must have shape {shape}, got {given.shape}")
+        if external is not None:
+            ext = np.asarray(external, dtype=np.int64)
+            if not self._ext_uniform:
+                raise ValueError("external= needs the same number of external vehicles per env")
+            given[self.external] = ext.reshape(self.n_envs, -1).ravel()
+        if given.max(initial=0) >= len(Action):
+            raise ValueError(f"action ids must be in 0..{len(Action) - 1}")
+        missing = self.external & (given < 0)
+        if missing.any():
+            raise ValueError(f"{int(missing.sum())} external vehicles were given no action")
+        out = given
+        todo = given < 0
+        states = self.observation.states
+        for k, driver in enumerate(self.drivers):
+            mask = todo & (self.assignment == k)
+            if mask.any():
+                out = np.where(mask, driver.act(states, self._brng), out)
+        return out
+
+    def step(
+        self, actions: npt.ArrayLike | None = None, *, external: npt.ArrayLike | None = None
+    ) -> StepResult:
+        """One decision step of every environment.
+
+        Parameters
+        ----------
+        actions : array of int, shape (B, N), optional
+            Actions to impose; entries < 0 are left to the vehicle's driver.
+        external : array of int, shape (B, k), optional
+            Actions of the k :data:`EXTERNAL` vehicles of each env, in column order
+            (e.g. the learner's action as ``a[:, None]``).
+        """
+        cfg = self.sim
+        L, dt, nl = cfg.road_length_m, cfg.step_s, cfg.n_lanes
+        obs0 = self.observation
+        act = self.choose(actions, external)
+        accel = sample_acceleration(act, self._brng, self.spaces)  # type: ignore[arg-type]
+        y0, v0, lane0 = self.y, self.v, self.lane
+        target = lane0 + (act == Action.MOVE_RIGHT) - (act == Action.MOVE_LEFT)
+        blocked = (target < 1) | (target > nl)
+        lane1 = np.where(blocked, lane0, target)
+        disp, v1 = advance(v0, accel, dt, cfg.v_min_mps, cfg.v_max_mps)
+        clamped = (v0 + accel * dt > cfg.v_max_mps) | (v0 + accel * dt < cfg.v_min_mps)
+        y1 = y0 + disp
+        y1 = np.where(y1 >= L, y1 - L, y1)
+        observed = classify_action((v1 - v0) / dt, lane1 - lane0, self.spaces)
+
+        order = self._order(y1, lane1)
+        collided = self._collisions(order, y1, disp, lane1)
+        vbar = v1.mean(axis=1, keepdims=True)
+        y_new, v_new, lane_new = y1, v1, lane1
+        if collided.any():
+            y_new, v_new, lane_new = y1.copy(), v1.copy(), lane1.copy()
+            self._replace(collided, order, y_new, v_new, lane_new, vbar[:, 0])
+            order = self._order(y_new, lane_new)
+        self.y, self.v, self.lane = y_new, v_new, lane_new
+        self.observation = self._observe(order)
+        terms = reward_terms(
+            collided, v1, vbar, self.observation.front_distance, act, self.reward_config
+        )
+        self.t += 1
+        return StepResult(
+            states=obs0.states,
+            actions=act,
+            observed_actions=observed,
+            accel_mps2=accel,
+            y_m=y0,
+            v_mps=v0,
+            lane=lane0,
+            v_end_mps=v1,
+            lane_end=lane1,
+            blocked=blocked,
+            clamped=clamped,
+            collided=collided,
+            reward=terms.total,
+            terms=terms,
+            observation=self.observation,
+        )
+
+    # ------------------------------------------------------------------ internals
+    def _order(self, y: FloatArray, lane: IntArray) -> IntArray:
+        """Flat row order by (env, lane, position): stable, so ties keep row order."""
+        key = (self._seg_base + (lane - 1)) * (2.0 * self.sim.road_length_m) + y
+        return np.argsort(key, axis=None, kind="stable")
+
+    def _collisions(
+        self, order: IntArray, y1: FloatArray, disp: FloatArray, lane1: IntArray
+    ) -> BoolArray:
+        """Vehicles that overlap at the end of the step or passed through another one.
+
+        Rows are in (env, end lane, end position) order; each segment is doubled with
+        a copy one lap ahead so pairs across the seam are adjacent too. With ``w``
+        the start position in the end frame (``y_end - displacement``), a vehicle
+        passed through another iff some vehicle before it in the sequence has a
+        larger ``w`` or some vehicle after it a smaller one (prefix max / suffix min;
+        segments kept apart by an offset), and it overlaps its nearest end
+        neighbour iff that one is closer than a vehicle length.
+        """
+        L, length = self.sim.road_length_m, self.sim.vehicle_length_m
+        n = order.size
+        seg = (self._seg_base + (lane1 - 1)).ravel()[order]
+        ys = y1.ravel()[order]
+        ws = ys - disp.ravel()[order]
+        counts = np.bincount(seg, minlength=self.n_envs * self.sim.n_lanes)
+        starts = np.cumsum(counts) - counts
+        orig = np.arange(n) + starts[seg]
+        ghost = orig + counts[seg]
+        Y = np.empty(2 * n)
+        W = np.empty(2 * n)
+        S = np.empty(2 * n, dtype=np.int64)
+        V = np.empty(2 * n, dtype=np.int64)
+        Y[orig], Y[ghost] = ys, ys + L
+        W[orig], W[ghost] = ws, ws + L
+        S[orig] = S[ghost] = seg
+        V[orig] = V[ghost] = order
+        close = (S[1:] == S[:-1]) & (Y[1:] - Y[:-1] < length)
+        Wo = W + S * (4.0 * L)  # w lies in (-v_max dt, 2L): segments never interact
+        passed_ahead = np.maximum.accumulate(Wo)[:-1] > Wo[1:]  # element p+1 was ahead of...
+        passed_behind = np.minimum.accumulate(Wo[::-1])[::-1][1:] < Wo[:-1]  # p was behind...
+        hit = np.zeros(2 * n, dtype=bool)
+        hit[1:] |= close | passed_ahead
+        hit[:-1] |= close | passed_behind
+        out = np.zeros(n, dtype=bool)
+        out[V[hit]] = True
+        return out.reshape(self.n_envs, self.n_vehicles)
+
+    def _replace(
+        self,
+        collided: BoolArray,
+        order: IntArray,
+        y: FloatArray,
+        v: FloatArray,
+        lane: IntArray,
+        vbar: FloatArray,
+    ) -> None:
+        """Re-place colliders (in place): middle of the largest gap of a random lane.
+
+        The gaps between consecutive front bumpers of the vehicles that stay are
+        laid out per (env, lane) once (``order`` sorts rows by env, lane and
+        position); then the r-th collider of every environment is placed in round
+        r, all environments at once: a random lane from the environment's own
+        generator (colliders in vehicle order), that lane's largest gap, or the
+        environment's largest if it is shorter than two vehicle lengths. A placed
+        collider splits its gap in two halves, so two colliders never share one.
+        Rounds = the largest number of colliders of one environment.
+        """
+        cfg = self.sim
+        B, nl, L, two_len = self.n_envs, cfg.n_lanes, cfg.road_length_m, 2 * cfg.vehicle_length_m
+        keep = order[~collided.ravel()[order]]
+        seg = (self._seg_base + (lane - 1)).ravel()[keep]
+        ys = y.ravel()[keep]
+        counts = np.bincount(seg, minlength=B * nl)
+        starts = np.cumsum(counts) - counts
+        rank = np.arange(keep.size) - starts[seg]
+        nxt = np.arange(keep.size) + 1
+        wrap = rank == counts[seg] - 1
+        nxt[wrap] = starts[seg[wrap]]
+        glen = np.mod(ys[nxt] - ys, L)
+        glen[counts[seg] == 1] = L
+        n_col = collided.sum(axis=1)
+        cap = int(counts.max()) + int(n_col.max()) + 1
+        G = np.full((B, nl, cap), -np.inf)  # gap lengths per (env, lane), -inf = no gap
+        R = np.zeros((B, nl, cap))  # front bumper of the vehicle behind each gap
+        G2, R2 = G.reshape(B * nl, cap), R.reshape(B * nl, cap)  # views
+        G2[seg, rank], R2[seg, rank] = glen, ys
+        G2[counts == 0, 0] = L  # an empty lane is one gap of a whole lap
+        fill = np.maximum(counts, 1).reshape(B, nl)
+        cb, ci = np.nonzero(collided)  # env-major, vehicle order within an env
+        r_in_env = np.arange(cb.size) - (np.cumsum(n_col) - n_col)[cb]
+        for r in range(int(n_col.max())):  # rounds, not vehicles
+            sel = r_in_env == r
+            eb, ei = cb[sel], ci[sel]
+            k = np.arange(eb.size)
+            want = np.array([self._generators[b].integers(1, nl + 1) for b in eb]) - 1
+            Ge = G[eb]
+            in_lane = Ge[k, want].argmax(axis=1)
+            best = Ge.reshape(eb.size, -1).argmax(axis=1)
+            use_env = Ge[k, want, in_lane] < two_len
+            li = np.where(use_env, best // cap, want)
+            si = np.where(use_env, best % cap, in_lane)
+            half = 0.5 * G[eb, li, si]
+            pos = R[eb, li, si] + half
+            pos = np.where(pos >= L, pos - L, pos)
+            y[eb, ei], lane[eb, ei], v[eb, ei] = pos, li + 1, vbar[eb]
+            G[eb, li, si] = half
+            f = fill[eb, li]
+            G[eb, li, f], R[eb, li, f] = half, pos
+            fill[eb, li] += 1
+
+    def _observe(self, order: IntArray | None = None) -> Observation:
+        """States of all vehicles through the shared scene and spaces code."""
+        if order is None:
+            order = self._order(self.y, self.lane)
+        lane_s = self.lane.ravel()[order]
+        nb = find_neighbours(
+            self._env_of_row[order],
+            lane_s,
+            self.y.ravel()[order],
+            self.v.ravel()[order],
+            ring_length_m=self.sim.road_length_m,
+        )
+        d, m, lp, st = observe(nb.gap_m, nb.closing_mps, lane_s, self.spaces)
+        fidx = nb.index[:, Slot.FRONT]
+        front = np.where(fidx >= 0, order[fidx] % self.n_vehicles, -1)
+        sorted_ = {
+            "states": st,
+            "distance": d,
+            "motion": m,
+            "lane_position": lp,
+            "gap_m": nb.gap_m,
+            "closing_mps": nb.closing_mps,
+            "front": front,
+            "front_distance": d[:, Slot.FRONT],
+        }
+        return Observation((self.n_envs, self.n_vehicles), order, sorted_)

@@ -1,0 +1,125 @@
+"""The level-0 driver: the fixed rule on the front slot (DESIGN.md, Vocabulary).
+
+Level-0 is the anchor of the level-k hierarchy: level-1 is trained against it,
+so it must be exactly the rule of the design and nothing else:
+
+* approaching & close -> hard decelerate;
+* approaching & nominal, or stable & close -> decelerate;
+* distancing & nominal, or far -> accelerate;
+* otherwise (stable & nominal, distancing & close) -> maintain.
+
+Only the front slot matters; the other four slots and the lane position are
+ignored. The rule is evaluated once per state id (a table of ``S`` actions,
+cached per state-space config), so acting is a single gather however many
+vehicles drive by it, and the same table doubles as a deterministic ``S x 7``
+probability table usable wherever a :class:`~trafficval.policy.Policy` is.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from trafficval.config import SpacesConfig
+from trafficval.policy import Policy
+from trafficval.spaces import N_ACTIONS, Action, Distance, Motion, Slot, StateSpace
+
+IntArray = npt.NDArray[np.int64]
+FloatArray = npt.NDArray[np.float64]
+
+
+def level0_rule(distance: npt.ArrayLike, motion: npt.ArrayLike) -> IntArray:
+    """Level-0 action from the front slot's distance and motion classes (any shape).
+
+    Parameters
+    ----------
+    distance, motion : array of int
+        :class:`~trafficval.spaces.Distance` and :class:`~trafficval.spaces.Motion`
+        classes of the front slot, broadcastable to one shape.
+
+    Returns
+    -------
+    array of int
+        :class:`~trafficval.spaces.Action` ids.
+    """
+    d = np.asarray(distance, dtype=np.int64)
+    m = np.asarray(motion, dtype=np.int64)
+    d, m = np.broadcast_arrays(d, m)
+    out = np.full(d.shape, int(Action.MAINTAIN), dtype=np.int64)
+    approaching = m == Motion.APPROACHING
+    out[(d == Distance.FAR) | ((m == Motion.DISTANCING) & (d == Distance.NOMINAL))] = (
+        Action.ACCELERATE
+    )
+    out[
+        (approaching & (d == Distance.NOMINAL)) | ((m == Motion.STABLE) & (d == Distance.CLOSE))
+    ] = Action.DECELERATE
+    out[approaching & (d == Distance.CLOSE)] = Action.HARD_DECELERATE
+    return out
+
+
+@lru_cache(maxsize=8)
+def _table(spaces: SpacesConfig) -> IntArray:
+    space = StateSpace(spaces)
+    d, m, _ = space.decode(np.arange(space.size, dtype=np.int64))
+    table = level0_rule(d[:, Slot.FRONT], m[:, Slot.FRONT])
+    table.setflags(write=False)  # shared by every caller through the cache
+    return table
+
+
+def level0_table(spaces: SpacesConfig) -> IntArray:
+    """The level-0 action of every state id, shape ``(S,)`` (read-only, cached)."""
+    return _table(spaces)
+
+
+def level0_actions(states: npt.ArrayLike, spaces: SpacesConfig) -> IntArray:
+    """Level-0 actions of state ids of any shape (decoded with :meth:`StateSpace.decode`)."""
+    s = np.asarray(states, dtype=np.int64)
+    return _table(spaces)[s]
+
+
+def level0_probs(spaces: SpacesConfig) -> FloatArray:
+    """The rule as a deterministic ``S x 7`` table (one-hot rows), a policy like any other."""
+    table = _table(spaces)
+    probs = np.zeros((table.size, N_ACTIONS), dtype=np.float64)
+    probs[np.arange(table.size), table] = 1.0
+    return probs
+
+
+def level0_policy(spaces: SpacesConfig) -> Policy:
+    """The rule as a :class:`~trafficval.policy.Policy` (level 0, no visit counts)."""
+    size = StateSpace(spaces).size
+    return Policy(
+        level=0,
+        probs=level0_probs(spaces),
+        visits=np.zeros(size, dtype=np.int64),
+        spaces=spaces,
+        metadata={"kind": "level-0 rule (DESIGN.md)"},
+        name="level-0",
+    )
+
+
+@dataclass(frozen=True)
+class Level0Driver:
+    """A :class:`~trafficval.sim.core.Driver` that follows the level-0 rule.
+
+    The rule is deterministic, so ``rng`` is not used: the random streams of a run
+    do not depend on how many vehicles drive by the rule.
+    """
+
+    spaces: SpacesConfig = field(default_factory=SpacesConfig)
+
+    @property
+    def level(self) -> int:
+        return 0
+
+    @property
+    def name(self) -> str:
+        return "level-0"
+
+    def act(self, states: IntArray, rng: Any = None) -> IntArray:
+        """Level-0 actions of ``states`` (any shape)."""
+        return _table(self.spaces)[states]

@@ -1,0 +1,113 @@
+"""The reward of DESIGN.md: r = w_c C + w_s S + w_d D + w_e E.
+
+* C in {-1, 0}: the vehicle was in a collision during the step;
+* S = -|v - v_bar| / v_bar: the speed at the end of the step against the mean
+  traffic speed v_bar of its environment at that instant (a driver is rewarded
+  for flowing with the traffic, not for speed itself);
+* D in {-1, 0, 1}: the front distance class after the step (close, nominal,
+  far), i.e. the front slot of the state the transition leads to;
+* E: the effort of the *chosen* action: 0 maintain, -0.25 (de)accelerate,
+  -0.5 hard, -1 lane change. A lane change off the road (left of lane 1, right
+  of the last lane) does nothing but still costs -1: the driver tried it, and
+  charging the attempt is what teaches a learner not to try.
+
+The terms are returned separately as well as combined (they go into ``info``
+and into training diagnostics), all as arrays of any common shape.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from trafficval.config import RewardConfig
+from trafficval.spaces import Action, Distance
+
+FloatArray = npt.NDArray[np.float64]
+
+EFFORT: npt.NDArray[np.float64] = np.array(
+    [
+        0.0,  # maintain
+        -0.25,  # accelerate
+        -0.25,  # decelerate
+        -0.5,  # hard accelerate
+        -0.5,  # hard decelerate
+        -1.0,  # move left
+        -1.0,  # move right
+    ]
+)
+assert EFFORT.size == len(Action)
+EFFORT.setflags(write=False)
+
+
+@dataclass(frozen=True)
+class RewardTerms:
+    """The four unweighted terms and the weighted total, arrays of one shape."""
+
+    collision: FloatArray
+    speed: FloatArray
+    distance: FloatArray
+    effort: FloatArray
+    total: FloatArray
+
+    def as_dict(self, index: tuple[int, ...] | int | None = None) -> dict[str, float]:
+        """Plain floats of one element (for a gymnasium ``info`` dict)."""
+        names = ("collision", "speed", "distance", "effort", "total")
+        if index is None:
+            return {k: float(np.asarray(getattr(self, k))) for k in names}
+        return {k: float(getattr(self, k)[index]) for k in names}
+
+
+def distance_term(front_distance: npt.ArrayLike) -> FloatArray:
+    """D of front distance classes: close -1, nominal 0, far +1."""
+    d = np.asarray(front_distance, dtype=np.int64)
+    return (d - int(Distance.NOMINAL)).astype(np.float64)
+
+
+def speed_term(v_mps: npt.ArrayLike, v_mean_mps: npt.ArrayLike) -> FloatArray:
+    """S = -|v - v_bar| / v_bar (``v_mean_mps`` broadcast against ``v_mps``)."""
+    v = np.asarray(v_mps, dtype=np.float64)
+    vbar = np.asarray(v_mean_mps, dtype=np.float64)
+    return -np.abs(v - vbar) / vbar
+
+
+def effort_term(actions: npt.ArrayLike) -> FloatArray:
+    """E of chosen action ids."""
+    return EFFORT[np.asarray(actions, dtype=np.int64)]
+
+
+def reward_terms(
+    collided: npt.ArrayLike,
+    v_mps: npt.ArrayLike,
+    v_mean_mps: npt.ArrayLike,
+    front_distance: npt.ArrayLike,
+    actions: npt.ArrayLike,
+    config: RewardConfig,
+) -> RewardTerms:
+    """All terms and the weighted reward of one step.
+
+    Parameters
+    ----------
+    collided : array of bool
+        Whether each vehicle was in a collision during the step.
+    v_mps : array of float
+        Speed at the end of the step.
+    v_mean_mps : array of float
+        Mean traffic speed, broadcastable to ``v_mps`` (e.g. shape ``(B, 1)``).
+    front_distance : array of int
+        Front distance class of the state after the step.
+    actions : array of int
+        The chosen actions.
+    config : RewardConfig
+        The weights.
+    """
+    c = np.where(np.asarray(collided, dtype=bool), -1.0, 0.0)
+    s = speed_term(v_mps, v_mean_mps)
+    d = distance_term(front_distance)
+    e = effort_term(actions)
+    total = (
+        config.w_collision * c + config.w_speed * s + config.w_distance * d + config.w_effort * e
+    )
+    return RewardTerms(collision=c, speed=s, distance=d, effort=e, total=total)
