@@ -17,7 +17,6 @@ Targets: (b)/(a) <= 2.0, cached <= 0.5 x (a), peak memory <= 4 GB.
 from __future__ import annotations
 
 import argparse
-import resource
 import subprocess
 import sys
 import tempfile
@@ -146,7 +145,7 @@ def main() -> None:
     results = []
     ws = [str(p) for p in paths]
     for label, files in (("whitespace (3 files)", ws), ("CSV export", [str(csv)])):
-        bare, bare_mem = timed_child([BARE_WS if files is ws else BARE_CSV, *files])
+        bare, _ = timed_child([BARE_WS if files is ws else BARE_CSV, *files])
         cache = folder / f"cache-{'ws' if files is ws else 'csv'}"
         out = folder / "steps.parquet"
         common = [*files, "--out", str(out), "--quiet", "--cache-dir", str(cache)]

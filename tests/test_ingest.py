@@ -119,19 +119,21 @@ BAD_CASES = {
         "non-numeric value 'fast' in column v_Vel (line 2)",
     ),
     "nan": (
-        lambda p, raw: _csv(p / "nan.csv", raw.assign(Lane_ID=np.where(raw.index == 5, np.nan,
-                                                                         raw.Lane_ID))),
+        lambda p, raw: _csv(
+            p / "nan.csv", raw.assign(Lane_ID=np.where(raw.index == 5, np.nan, raw.Lane_ID))
+        ),
         "NaN/missing value in required column Lane_ID",
-    ),  # fmt: skip
+    ),
     "duplicates": (
         lambda p, raw: write_whitespace(pd.concat([raw, raw.iloc[[4]]]), p / "d.txt"),
         "duplicate rows for vehicle 1 frame 4",
     ),
     "unknown-lane": (
-        lambda p, raw: write_whitespace(raw.assign(Lane_ID=raw.Lane_ID.where(raw.index != 3, 9)),
-                                        p / "l.txt"),
+        lambda p, raw: write_whitespace(
+            raw.assign(Lane_ID=raw.Lane_ID.where(raw.index != 3, 9)), p / "l.txt"
+        ),
         "lane id(s) [9.0] outside the known set for us-101",
-    ),  # fmt: skip
+    ),
     "metres": (
         lambda p, raw: write_whitespace(raw.assign(v_Length=raw.v_Length * FEET_TO_M), p / "m.txt"),
         "expected feet",
@@ -145,7 +147,9 @@ BAD_CASES = {
         "not a readable zip archive",
     ),
     "location": (
-        lambda p, raw: write_dot_csv(raw, p / "loc.csv", location="lankershim", extra_location=None),
+        lambda p, raw: write_dot_csv(
+            raw, p / "loc.csv", location="lankershim", extra_location=None
+        ),
         "location filter 'us-101' matches no rows (found: lankershim)",
     ),
 }
@@ -188,11 +192,11 @@ def test_cache_hits_on_same_content_and_misses_on_change(
     tmp_path: Path, txt: Path, raw: pd.DataFrame
 ) -> None:
     cache = tmp_path / "cache"
-    first, meta, s1 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True)
+    first, _, s1 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True)
     assert s1.cache.startswith("miss")
     copy = tmp_path / "renamed.txt"
     copy.write_bytes(txt.read_bytes())
-    second, meta2, s2 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True)
+    second, _, s2 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True)
     assert s2.cache.startswith("hit")
     pd.testing.assert_frame_equal(first, second)
     assert s2.decision_steps == s1.decision_steps and s2.excluded == s1.excluded
@@ -203,7 +207,7 @@ def test_cache_hits_on_same_content_and_misses_on_change(
     # a damaged cache entry is recomputed, not fatal
     for f in cache.glob("steps-*.parquet"):
         f.write_bytes(b"garbage")
-    again, _, s4 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True)
+    again, _, _ = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True)
     pd.testing.assert_frame_equal(first, again)
     # new content: a miss
     write_whitespace(raw.assign(v_Vel=raw.v_Vel + 1.0), txt)

@@ -35,7 +35,7 @@ def test_scenes_ingest_end_to_end_with_every_vehicle(ngsim_dir: Path, scenes: pd
     assert np.array_equal(scenes.a_mps2.to_numpy(), raw[12].to_numpy() * FEET_TO_M)
     assert np.array_equal(scenes.lane.to_numpy(), raw[13].to_numpy())
     assert sorted(scenes.lane.unique()) == [1, 2, 3, 4, 5, 6, 7, 8]
-    steps, stats = decision_steps(scenes, CONFIG)
+    _, stats = decision_steps(scenes, CONFIG)
     assert stats.drivers > 550 and stats.decision_steps > 3000
     assert stats.excluded["off_mainline"] > 0  # lanes 6-8 exist in these scenes
 

@@ -61,7 +61,7 @@ def test_encode_rejects_bad_shapes_and_classes() -> None:
     space = StateSpace(CFG)
     with pytest.raises(ValueError, match="shape"):
         space.encode(np.zeros((2, 4)), np.zeros((2, 4)), np.zeros(2))
-    with pytest.raises(ValueError, match="0..2"):
+    with pytest.raises(ValueError, match=r"0\.\.2"):
         space.encode(np.full((1, 5), 3), np.zeros((1, 5)), np.zeros(1))
     with pytest.raises(ValueError, match="state ids"):
         space.decode(np.array([space.size]))

@@ -29,6 +29,7 @@ import itertools
 import re
 import zipfile
 import zlib
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -232,7 +233,7 @@ def _parse_parallel(
         with ThreadPoolExecutor(len(parts)) as pool:
             frames = list(pool.map(parse, parts))
     frames = [f for f in frames if len(f.columns)]
-    names = [str(c) for c in kwargs["usecols"]]  # type: ignore[union-attr]
+    names = [str(c) for c in kwargs["usecols"]]  # type: ignore[attr-defined]
     if not frames:
         return {c: np.empty(0) for c in names}
     return {c: np.concatenate([f[c].to_numpy() for f in frames]) for c in frames[0].columns}
@@ -322,7 +323,7 @@ def _read_csv_arrow(
             col = table[c]
             if c == "Location":
                 enc = pc.dictionary_encode(col).combine_chunks()
-                out[c] = pd.Categorical.from_codes(
+                out[c] = _categorical(
                     enc.indices.to_numpy(zero_copy_only=False).astype(np.int64),
                     enc.dictionary.to_pylist(),
                 )
@@ -457,13 +458,18 @@ def _to_frame_table(
     stats.frame_gaps = int((same & (dframe > 1)).sum())
     out = pd.DataFrame(
         {
-            "location": pd.Categorical.from_codes(np.zeros(len(vid), np.int8), [location]),
-            "period": pd.Categorical.from_codes(per_codes, [str(x) for x in per_names]),
+            "location": _categorical(np.zeros(len(vid), np.int64), [location]),
+            "period": _categorical(per_codes, [str(x) for x in per_names]),
             **cols,
         },
         copy=False,
     )
     return out, stats
+
+
+def _categorical(codes: np.ndarray, categories: Sequence[str]) -> pd.Categorical:
+    """A categorical from integer codes (a thin, typed wrapper: no copy of the labels)."""
+    return pd.Categorical.from_codes(np.asarray(codes, dtype=np.int64), list(categories))  # type: ignore[call-overload,no-any-return]
 
 
 def _is_sorted(period: np.ndarray, vid: np.ndarray, frame: np.ndarray) -> bool:
@@ -536,9 +542,7 @@ def combine(tables: list[pd.DataFrame], labels: list[str]) -> pd.DataFrame:
     n_per = len(cats["period"]) + 1
     seen = [np.unique(lc * n_per + pc) for lc, pc in zip(*codes.values(), strict=True)]
     disjoint = sum(x.size for x in seen) == np.unique(np.concatenate(seen)).size
-    cols: dict[str, object] = {
-        c: pd.Categorical.from_codes(np.concatenate(codes[c]), cats[c]) for c in cats
-    }
+    cols: dict[str, object] = {c: _categorical(np.concatenate(codes[c]), cats[c]) for c in cats}
     for c in tables[0].columns:
         if c not in cats:
             cols[c] = np.concatenate([t[c].to_numpy() for t in tables])
