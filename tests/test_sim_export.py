@@ -41,10 +41,15 @@ def mixed_sim(n_envs: int = 2, seed: int = 5) -> BatchedSim:
     return BatchedSim(n_envs, drivers=drivers, assignment=asg, seed=seed)
 
 
-def round_trip(tmp_path: Path, seam: str, steps: int = 40) -> tuple[pd.DataFrame, object]:
+def round_trip(
+    tmp_path: Path, seam: str, steps: int = 40, collider_ids: str = "keep"
+) -> tuple[pd.DataFrame, object]:
     sim = mixed_sim()
-    summary, table = export_run(sim, steps, tmp_path / f"{seam}.txt", seam=seam, keep_steps=True)
-    frames, _ = read_source(tmp_path / f"{seam}.txt")
+    path = tmp_path / f"{seam}-{collider_ids}.txt"
+    summary, table = export_run(
+        sim, steps, path, seam=seam, keep_steps=True, collider_ids=collider_ids
+    )
+    frames, _ = read_source(path)
     ingested, stats = decision_steps(frames, CONFIG)
     assert table is not None
     merged = table.merge(
@@ -57,19 +62,25 @@ def round_trip(tmp_path: Path, seam: str, steps: int = 40) -> tuple[pd.DataFrame
     return merged, (summary, stats)
 
 
-def test_round_trip_recovers_every_state_and_action(tmp_path: Path) -> None:
-    merged, (summary, stats) = round_trip(tmp_path, "ghosts")
+@pytest.mark.parametrize("collider_ids", ["keep", "new"])
+def test_round_trip_recovers_every_state_and_action(tmp_path: Path, collider_ids: str) -> None:
+    merged, (summary, stats) = round_trip(tmp_path, "ghosts", collider_ids=collider_ids)
     assert (merged["_merge"] != "right_only").all()  # no step the simulator did not make
     lost = merged[merged["_merge"] == "left_only"]
-    # the only steps lost are collision steps (their tracks end), counted as partial_last
+    # the only steps lost are collision steps: with kept ids they miss their last frame,
+    # with new ids the old track ends there
     assert lost["collided"].all() and len(lost) == summary.collisions > 0
-    assert stats.excluded["partial_last"] == summary.collisions
-    assert stats.excluded["missing_frames"] == 0
+    lost_as = "missing_frames" if collider_ids == "keep" else "partial_last"
+    other = "partial_last" if collider_ids == "keep" else "missing_frames"
+    assert stats.excluded[lost_as] == summary.collisions
+    assert stats.excluded[other] == 0
     got = merged[merged["_merge"] == "both"]
     assert len(got) == 2 * 125 * 40 - summary.collisions
     np.testing.assert_array_equal(got["state"], got["state_ingest"])
     np.testing.assert_array_equal(got["observed_action"], got["action_ingest"])
     assert (got["action_ingest"] >= Action.MOVE_LEFT).sum() > 50  # lane changes were exported
+    drivers = merged["vehicle_id"].nunique()
+    assert drivers == 250 if collider_ids == "keep" else drivers > 250
 
 
 def test_chosen_and_recovered_actions_differ_only_by_documented_effects(tmp_path: Path) -> None:

@@ -32,10 +32,14 @@ The ring
     Environments are laid end to end, ``offset_b = b * (L + 2 M + 100 m)``, so no
     two ever see each other.
 Collisions
-    A collider is re-placed elsewhere by the core; in the file its track ends with
-    the last frame before the step's end (so the collision step, which has no
-    consistent end frame, is not a decision step: counted) and the re-placed
-    vehicle continues under a new Vehicle_ID from the next decision frame.
+    A collider is re-placed elsewhere by the core. By default
+    (``collider_ids="keep"``) it keeps its Vehicle_ID, so a synthetic driver stays
+    one driver with one track, and the last frame of its collision step is left
+    out: the ingest then sees a step with a missing frame (counted as
+    ``missing_frames``), never a step across the jump. With ``"new"`` its track
+    ends with the last frame before the step's end (the ingest counts a
+    ``partial_last``) and the re-placed vehicle continues under a new Vehicle_ID
+    from the next decision frame.
 Columns
     ``Global_X/Y`` repeat ``Local_X/Y`` (no geo-reference); ``v_Class`` 2;
     ``v_Length`` = the simulator's length, ``v_Width`` 1.8 m; ``v_Acc`` is the
@@ -72,6 +76,7 @@ FloatArray = npt.NDArray[np.float64]
 
 GHOST_ID_BASE = 900_000_000
 SEAMS = ("ghosts", "cut")
+COLLIDER_IDS = ("keep", "new")
 ENV_SEPARATION_M = 100.0
 WIDTH_M = 1.8
 BASE_TIME_MS = 1_600_000_000_000  # Global_Time of frame 0 (arbitrary, 2020-09-13 UTC)
@@ -150,15 +155,22 @@ def simulate(sim: BatchedSim, n_steps: int, *, on_step: Callable[[int], None] | 
     )  # type: ignore[arg-type]
 
 
-def vehicle_ids(run: Run) -> IntArray:
+def vehicle_ids(run: Run, collider_ids: str = "keep") -> IntArray:
     """Vehicle_ID of every slot at every step, shape (T + 1, B, N).
 
-    Slots start as ``1 + b N + i``; a collider's slot gets the next unused id from
-    the step after its collision on (in step, env, vehicle order).
+    Slots are ``1 + b N + i``. With ``collider_ids="keep"`` (the default) a collider
+    keeps its id across its re-placement, so a synthetic driver stays one driver;
+    with ``"new"`` its slot gets the next unused id from the step after its
+    collision on (in step, env, vehicle order).
     """
+    if collider_ids not in COLLIDER_IDS:
+        raise ValueError(f"collider_ids must be one of {COLLIDER_IDS}, got {collider_ids!r}")
     T, B, N = run.y.shape
     ids = np.empty((T + 1, B, N), dtype=np.int64)
     ids[0] = 1 + np.arange(B * N).reshape(B, N)
+    if collider_ids == "keep":
+        ids[1:] = ids[0]
+        return ids
     nxt = B * N + 1
     for k in range(T):  # steps, not vehicles
         ids[k + 1] = ids[k]
@@ -240,6 +252,7 @@ def write_ngsim(
     on_chunk: Callable[[int], None] | None = None,
     metadata: dict[str, Any] | None = None,
     truth_path: str | Path | None = None,
+    collider_ids: str = "keep",
 ) -> ExportSummary:
     """Write ``run`` (recorded from ``sim``) as an NGSIM whitespace file; see the module doc."""
     cfg = sim.sim
@@ -255,9 +268,11 @@ def write_ngsim(
     margin = sim.spaces.sight_m + cfg.vehicle_length_m
     spacing = L + 2 * margin + ENV_SEPARATION_M
     offset = (np.arange(B, dtype=np.float64) * spacing + margin)[:, None]  # (B, 1)
-    ids = vehicle_ids(run)
+    ids = vehicle_ids(run, collider_ids)
     total = np.bincount(ids[:T].ravel(), minlength=int(ids.max()) + 1) * step_frames
     total += np.bincount(ids[T].ravel(), minlength=total.size)
+    if collider_ids == "keep":  # the dropped last frame of each collision step
+        total -= np.bincount(ids[:T][run.collided], minlength=total.size)
     out = Path(path)
     summary = ExportSummary(
         path=str(out), steps=T, envs=B, vehicles=N, seam=seam, first_frame=first_frame
@@ -280,6 +295,7 @@ def write_ngsim(
                 first_frame,
                 seam,
                 ghost_next,
+                drop_collision_frame=collider_ids == "keep",
             )
             if rows.size:
                 fh.write("\n".join(_FMT % tuple(r) for r in rows.tolist()))
@@ -356,6 +372,8 @@ def _chunk_rows(
     first_frame: int,
     seam: str,
     ghost_next: int,
+    *,
+    drop_collision_frame: bool = False,
 ) -> tuple[FloatArray, int]:
     """All rows of steps ``k0..k1-1`` (step T meaning the closing frame), frame-major."""
     cfg = sim.sim
@@ -386,6 +404,10 @@ def _chunk_rows(
     )
     keep = np.ones(shape, dtype=bool)
     keep[last, 1:] = False  # the closing frame only
+    if drop_collision_frame:
+        # a collider that keeps its id jumps to its new place at the next decision frame:
+        # without its last frame the ingest sees a step with missing frames, not a jump
+        keep[:, -1] &= ~(run.collided[kk] & ~last[:, None, None])
     # preceding/following on the ring at every frame
     K, J = shape[:2]
     grp = np.broadcast_to(
@@ -423,7 +445,7 @@ def _chunk_rows(
         thw,
     ]
     rows = np.column_stack([np.asarray(c, dtype=np.float64) for c in cols])
-    rows = rows[keep.ravel()]  # a collider's old id has no row after j = 9: see vehicle_ids
+    rows = rows[keep.ravel()]
     if seam == "ghosts":
         dec = np.zeros(shape, dtype=bool)
         dec[:, 0] = True
@@ -459,6 +481,7 @@ def export_run(
     on_chunk: Callable[[int], None] | None = None,
     metadata: dict[str, Any] | None = None,
     keep_steps: bool = False,
+    collider_ids: str = "keep",
 ) -> tuple[ExportSummary, pd.DataFrame | None]:
     """Simulate ``n_steps`` decision steps of ``sim`` and write them as NGSIM.
 
@@ -477,9 +500,10 @@ def export_run(
         on_chunk=on_chunk,
         metadata=metadata,
         truth_path=truth_path,
+        collider_ids=collider_ids,
     )
     table = None
     if keep_steps:
         step_frames = round(sim.sim.step_s / FRAME_S)
-        table = sim_steps_table(run, vehicle_ids(run), first_frame, step_frames)
+        table = sim_steps_table(run, vehicle_ids(run, collider_ids), first_frame, step_frames)
     return summary, table
