@@ -54,6 +54,16 @@ class Policy:
     def label(self) -> str:
         return self.name or f"level-{self.level}"
 
+    @property
+    def visit_filter(self) -> bool:
+        """Whether validation requires n_model(s) >= n_limit for this model.
+
+        A trained policy is only trusted where training visited a state often
+        enough. The uniform baseline (level < 0) and a rule defined everywhere
+        (metadata ``rule_based: true``, e.g. level-0) have no such limit.
+        """
+        return self.level >= 0 and not bool(self.metadata.get("rule_based", False))
+
 
 def _stem(path: str | Path) -> Path:
     p = Path(path)

@@ -217,8 +217,9 @@ def compare(
         Decision-step table (:data:`trafficval.steps.STEP_COLUMNS`; only the driver
         keys, ``state`` and ``action`` are used).
     models : sequence of Policy
-        Models in report order; a policy with ``level < 0`` (the uniform baseline of
-        :func:`~trafficval.policy.uniform_policy`) has no visit filter.
+        Models in report order; a model whose :attr:`~trafficval.policy.Policy.visit_filter`
+        is False (the uniform baseline, a rule such as level-0) is compared in every
+        state the driver visited ``n_limit`` times.
     config : ValidateConfig
         ``method``, ``alpha``, ``n_limits``, ``floor``, ``floor_driver``.
     truth : DataFrame, optional
@@ -247,7 +248,7 @@ def compare(
     limits = np.array(sorted(set(config.n_limits)), dtype=np.int64)
     parts: list[tuple[IntArray, int, int, FloatArray, FloatArray, IntArray]] = []
     for j, model in enumerate(progress(models) if progress else models):
-        filt = model.level >= 0
+        filt = model.visit_filter
         n_mod = model.visits[state] if filt else np.full(state.size, np.iinfo(np.int64).max)
         elig = np.flatnonzero((n_drv >= limits[0]) & (n_mod >= limits[0]))
         d_e, p_e = _test_cells(cells.counts[elig], state[elig], model, config)
@@ -302,7 +303,7 @@ def _assemble(
     for a, col in enumerate(COUNT_COLUMNS):
         out[col] = counts[:, a].astype(np.int32)
     out["n_driver"] = counts.sum(axis=1).astype(np.int32)
-    no_filter = out["level"].to_numpy() < 0
+    no_filter = ~np.array([m.visit_filter for m in models], dtype=bool)[mod]
     out["n_model"] = pd.arrays.IntegerArray(
         np.where(no_filter, 0, n_mod).astype(np.int64), no_filter
     )
@@ -592,7 +593,7 @@ def alpha_of(meta: Mapping[str, Any]) -> float:
 
 def _model_meta(m: Policy) -> dict[str, Any]:
     meta = {k: v for k, v in m.metadata.items() if k != "spaces"}
-    return {"name": m.label, "level": m.level, "visit_filter": m.level >= 0, "metadata": meta}
+    return {"name": m.label, "level": m.level, "visit_filter": m.visit_filter, "metadata": meta}
 
 
 def _factorize_drivers(df: pd.DataFrame) -> tuple[IntArray, pd.DataFrame]:

@@ -90,14 +90,18 @@ def level0_probs(spaces: SpacesConfig) -> FloatArray:
 
 
 def level0_policy(spaces: SpacesConfig) -> Policy:
-    """The rule as a :class:`~trafficval.policy.Policy` (level 0, no visit counts)."""
+    """The rule as a :class:`~trafficval.policy.Policy` (level 0, no visit counts).
+
+    It is marked ``rule_based``: defined in every state, it has no visit filter in
+    the validation (like the uniform baseline).
+    """
     size = StateSpace(spaces).size
     return Policy(
         level=0,
         probs=level0_probs(spaces),
         visits=np.zeros(size, dtype=np.int64),
         spaces=spaces,
-        metadata={"kind": "level-0 rule (DESIGN.md)"},
+        metadata={"kind": "level-0 rule (DESIGN.md)", "rule_based": True},
         name="level-0",
     )
 
