@@ -1,0 +1,80 @@
+"""``trafficval run``: ingest -> train -> validate -> report in one command."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+
+from trafficval.cli.common import (
+    EXIT_OK,
+    add_config_arguments,
+    print_summary,
+    resolve_config,
+    run_guarded,
+)
+from trafficval.ingest import IngestError
+from trafficval.policy import PolicyError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="trafficval run",
+        description="The whole job: read NGSIM files, train (or reuse) the level-k policies, "
+        "validate every driver against them and write the report. Without --data it uses the "
+        "files in data/ngsim/ (or $TRAFFICVAL_DATA); --demo runs offline on synthetic traffic "
+        "from known level-k drivers and adds the recovery proof to the report.",
+    )
+    p.add_argument("--data", nargs="+", metavar="PATH", default=None, help="NGSIM files")
+    p.add_argument("--demo", action="store_true", help="synthetic data with a known answer")
+    p.add_argument("--out", default=None, metavar="reports/NAME",
+                   help="report folder (default reports/us101, or reports/demo)")  # fmt: skip
+    p.add_argument("--seed", type=int, default=None, help="seed (default: train.seed)")
+    p.add_argument("--retrain", action="store_true", help="train even if cached policies match")
+    add_config_arguments(p)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.demo and args.data:
+        build_parser().error("--demo and --data exclude each other")
+
+    def body() -> int:
+        from trafficval.pipeline import NoDataError, run
+
+        config, _ = resolve_config(args)
+        out = args.out or ("reports/demo" if args.demo else "reports/us101")
+        t0 = time.perf_counter()
+
+        def on_stage(name: str) -> None:
+            if not args.quiet:
+                print(f"[{time.perf_counter() - t0:6.1f} s] {name} ...", file=sys.stderr)
+
+        try:
+            summary = run(
+                config, out, data=args.data, demo=args.demo, retrain=args.retrain,
+                seed=args.seed, on_stage=on_stage,
+            )  # fmt: skip
+        except NoDataError as exc:
+            print(f"trafficval: {exc}", file=sys.stderr)
+            return 2
+        rows = [
+            ("data", ", ".join(p.name for p in summary.data)
+             + (" (SYNTHETIC)" if summary.synthetic else "")),
+            ("truth", str(summary.truth) if summary.truth else "-"),
+            ("policies", "reused (same settings, seed and version)" if summary.policies_reused
+             else "trained"),
+            *summary.notes,
+            *((f"{k} time", f"{v:.1f} s") for k, v in summary.stage_s.items()),
+            ("report", str(summary.report)),
+        ]  # fmt: skip
+        print_summary(f"trafficval run -> {summary.out}", rows, quiet=args.quiet)
+        if args.quiet:
+            print(summary.report)
+        return EXIT_OK
+
+    from trafficval.validate import ValidationError
+
+    return run_guarded(body, known=(IngestError, PolicyError, ValidationError))
