@@ -73,7 +73,7 @@ def test_bad_settings_name_the_file_and_the_setting(tmp_path: Path, text: str, m
 
 
 def test_bad_override() -> None:
-    with pytest.raises(ConfigError, match="expected section.key=value"):
+    with pytest.raises(ConfigError, match=r"expected section\.key=value"):
         load_config(overrides=["alpha=0.1"])
     config, _ = load_config(overrides=["learner.gamma_tau_steps=inf"])
     assert config.learner.gamma_tau_steps == float("inf")
