@@ -31,7 +31,7 @@ from trafficval.recovery import ACCEPTANCE_TARGET, recovery
 from trafficval.sim.level0 import level0_policy
 from trafficval.spaces import Action, LanePosition, StateSpace
 from trafficval.synth import load_level_policies, synthesize
-from trafficval.validate import validate_files
+from trafficval.validate import validate_files, write_results
 
 CONFIG, _ = load_config(overrides=["validate.method='exact'", "validate.alpha=0.05"])
 
@@ -59,6 +59,7 @@ def pipeline(out: Path, seed: int = 11, minutes: float = 4.0) -> tuple[pd.DataFr
     steps, meta, _ = build_steps([syn.trajectories], CONFIG, use_cache=False)
     write_steps(steps, meta, out / "steps.parquet")
     v = validate_files(out / "steps.parquet", pol_dir, CONFIG.validate, truth_path=syn.truth)
+    write_results(v, out / "results.parquet")
     return v.results, syn.trajectories
 
 
@@ -97,3 +98,15 @@ def test_same_data_config_and_seed_give_bit_identical_results(tmp_path: Path, ru
     assert hashlib.sha256(traj.read_bytes()).digest() == hashlib.sha256(traj0.read_bytes()).digest()
     h = [pd.util.hash_pandas_object(r, index=False).to_numpy() for r in (first, again)]
     assert np.array_equal(h[0], h[1])
+
+
+def test_the_report_shows_the_recovery(run) -> None:
+    from trafficval.report import write_report
+
+    out = run[1].parent
+    files = write_report(out / "results.parquet", out / "report", steps_path=out / "steps.parquet")
+    text = files.markdown.read_text()
+    assert "Recovery of known drivers (synthetic data)" in text
+    assert "This meets the recovery criteria" in text
+    assert (out / "report" / "recovery_confusion.csv").is_file()
+    assert any(p.name == "recovery_confusion_n5.png" for p in files.figures)

@@ -147,6 +147,7 @@ def make_context(
 def default_sections() -> list[SectionBuilder]:
     """The report's sections, in page order (see the module docstring)."""
     from trafficval.report import sections as s
+    from trafficval.report.recovery import recovery_section
 
     return [
         s.overview,
@@ -154,7 +155,7 @@ def default_sections() -> list[SectionBuilder]:
         s.per_n_limit,
         s.data,
         s.training_diagnostics,
-        s.recovery,
+        recovery_section,
         s.provenance,
     ]
 
