@@ -87,10 +87,23 @@ def write_files(folder: Path, scale: float, seed: int = 101) -> tuple[list[Path]
         paths.append(p)
         tables.append(t)
     # the CSV export: header, Location column (all periods in one file)
+    # the CSV export as data.transportation.gov writes it: one file for all periods, a
+    # byte-order mark, lower-case v_length, quoted thousands ("1,156"), a Location column
     full = pa.concat_tables(tables)
+    frames_text = np.char.mod("%d", full["Total_Frames"].to_numpy())
+    thousands = np.where(
+        full["Total_Frames"].to_numpy() >= 1000,
+        np.char.add(np.char.add(np.char.mod("%d", full["Total_Frames"].to_numpy() // 1000), ","),
+                    np.char.zfill(np.char.mod("%d", full["Total_Frames"].to_numpy() % 1000), 3)),
+        frames_text,
+    )  # fmt: skip
+    full = full.set_column(2, "Total_Frames", pa.array(thousands.astype(str)))
+    full = full.rename_columns([c if c != "v_Length" else "v_length" for c in full.column_names])
     full = full.append_column("Location", pa.array(["us-101"] * full.num_rows))
     csv = folder / "ngsim_us101.csv"
-    pacsv.write_csv(full, csv)
+    with open(csv, "wb") as fh:
+        fh.write(b"\xef\xbb\xbf")
+        pacsv.write_csv(full, fh)
     return paths, csv
 
 
