@@ -29,9 +29,15 @@ class DenseJaakkola:
     """
 
     def __init__(
-        self, n_states: int, n_actions: int, n_traces: int, config: JaakkolaConfig
+        self,
+        n_states: int,
+        n_actions: int,
+        n_traces: int,
+        config: JaakkolaConfig,
+        legal: NDArray[np.bool_] | None = None,
     ) -> None:
         S, A, B = n_states, n_actions, n_traces
+        self.legal = np.ones((S, A), dtype=bool) if legal is None else legal
         self.S, self.A, self.B = S, A, B
         self.config = config
         self.q = np.zeros((S, A))
@@ -40,7 +46,7 @@ class DenseJaakkola:
         self.beta_s = np.zeros((B, S))
         self.k_sa = np.zeros((S, A), dtype=np.int64)
         self.k_s = np.zeros(S, dtype=np.int64)
-        self.pi = np.full((S, A), 1.0 / A)
+        self.pi = self.legal / self.legal.sum(axis=1, keepdims=True)
         self.rsum = 0.0
         self.nr = 0
         self.t = 0
@@ -76,9 +82,9 @@ class DenseJaakkola:
         # 5. policy at each distinct visited state
         eps, tol = self.config.epsilon, self.config.tie_tolerance
         for st in np.unique(s):
-            qs = self.q[st]
+            qs = np.where(self.legal[st], self.q[st], -np.inf)
             mx = qs.max()
-            ties = qs >= mx - tol * max(1.0, abs(mx))
+            ties = self.legal[st] & (qs >= mx - tol * max(1.0, abs(mx)))
             greedy = ties / ties.sum()
             self.pi[st] = (1.0 - eps) * self.pi[st] + eps * greedy
 
@@ -377,3 +383,39 @@ def test_policy_entropy_and_readonly_views() -> None:
         assert not arr.flags.writeable
     assert lz.beta_sa.shape == (2, 4, 3) and lz.beta_s.shape == (2, 4)
     assert lz.q.shape == (4, 3) and lz.v.shape == (4,)
+
+
+def test_a_legal_mask_keeps_illegal_actions_at_zero_and_matches_the_dense_update() -> None:
+    rng = np.random.default_rng(12)
+    S, A, B = 6, 4, 3
+    legal = rng.random((S, A)) < 0.7
+    legal[np.arange(S), rng.integers(0, A, S)] = True  # at least one legal action per state
+    cfg = JaakkolaConfig(gamma0=0.8, gamma_tau_steps=50.0, epsilon=0.1)
+    lazy = JaakkolaLearner(S, A, B, cfg, legal=legal)
+    dense = DenseJaakkola(S, A, B, cfg, legal=legal)
+    np.testing.assert_allclose(lazy.policy, dense.pi)
+    for _ in range(400):
+        s = rng.integers(0, S, B)
+        a = lazy.act(s, rng)
+        assert legal[s, a].all()
+        r = rng.normal(size=B) + (a == 0)
+        lazy.observe(s, a, r)
+        dense.observe(s, a, r)
+    assert_same(lazy, dense)
+    assert (lazy.policy[~legal] == 0).all()
+    np.testing.assert_allclose(lazy.policy.sum(axis=1), 1.0)
+    with pytest.raises(ValueError, match="legal action in every state"):
+        JaakkolaLearner(2, 2, 1, cfg, legal=np.array([[True, False], [False, False]]))
+
+
+def test_the_lane_mask_forbids_leaving_the_road() -> None:
+    from trafficval.config import SpacesConfig
+    from trafficval.spaces import Action, LanePosition, StateSpace, legal_actions
+
+    sp = SpacesConfig()
+    legal = legal_actions(sp)
+    _, _, lp = StateSpace(sp).decode(np.arange(StateSpace(sp).size))
+    assert not legal[lp == LanePosition.LEFTMOST, Action.MOVE_LEFT].any()
+    assert not legal[lp == LanePosition.RIGHTMOST, Action.MOVE_RIGHT].any()
+    assert legal[lp == LanePosition.MIDDLE].all()
+    assert legal_actions(SpacesConfig(lane_position=False)).all()

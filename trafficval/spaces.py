@@ -228,6 +228,23 @@ class StateSpace:
         return " ".join(parts)
 
 
+def legal_actions(config: SpacesConfig) -> npt.NDArray[np.bool_]:
+    """Which actions exist in each state, shape (S, 7).
+
+    With the lane-position component, moving left from the leftmost lane and right
+    from the rightmost lane leave the road: such a "lane change" can only be a
+    no-op, which the data classify as maintain or (de)acceleration, never as the
+    chosen action. Without it every action is legal in every state.
+    """
+    space = StateSpace(config)
+    legal = np.ones((space.size, N_ACTIONS), dtype=bool)
+    if config.lane_position:
+        _, _, lp = space.decode(np.arange(space.size))
+        legal[lp == LanePosition.LEFTMOST, Action.MOVE_LEFT] = False
+        legal[lp == LanePosition.RIGHTMOST, Action.MOVE_RIGHT] = False
+    return legal
+
+
 def observe(
     gap_m: npt.ArrayLike, closing_mps: npt.ArrayLike, lane: npt.ArrayLike, config: SpacesConfig
 ) -> tuple[IntArray, IntArray, IntArray, IntArray]:

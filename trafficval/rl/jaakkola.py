@@ -213,6 +213,12 @@ class JaakkolaLearner:
         closed when the within-epoch product of discounts drops below it, in (0, 1). Smaller
         values mean fewer (cheap, O(live epochs·B)) closures but up to a factor 1/θ less
         relative precision in the reconstructed Q and V.
+    legal : array of bool, shape (S, A), optional
+        Actions that exist in each state (default: all). π starts uniform over them and
+        the greedy step chooses among them only, so an illegal action never gets mass:
+        with the lane position in the state, a driver on the leftmost lane cannot move
+        left (see :func:`trafficval.spaces.legal_actions`). Not part of the method as
+        published; with every action legal the learner is exactly the design's.
 
     Attributes
     ----------
@@ -255,6 +261,7 @@ class JaakkolaLearner:
         config: JaakkolaConfig | None = None,
         *,
         rebase_threshold: float = 0.5,
+        legal: ArrayLike | None = None,
     ) -> None:
         for name, val in (("n_states", n_states), ("n_actions", n_actions), ("n_traces", n_traces)):
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
@@ -275,7 +282,16 @@ class JaakkolaLearner:
         self._bh = np.zeros((S, A1, B))  # b = β/G, per pair/state and trace
         self._bh2 = self._bh.reshape(S, A1 * B)  # 2-D view: faster fancy gather/scatter
         self._k = np.zeros((S, A1), dtype=np.int64)
-        self._pi = np.full((S, A), 1.0 / A)
+        if legal is None:
+            self._legal = np.ones((S, A), dtype=bool)
+        else:
+            self._legal = np.array(legal, dtype=bool)
+            if self._legal.shape != (S, A) or not self._legal.any(axis=1).all():
+                raise ValueError(
+                    f"legal must be a ({S}, {A}) boolean mask with a legal action in every state"
+                )
+        # π starts uniform over the legal actions and never gives an illegal one mass
+        self._pi = self._legal / self._legal.sum(axis=1, keepdims=True)
         self._ep = np.zeros(S, dtype=np.intp)  # epoch of the last touch
         self._P = np.ones(64)  # P(e0) for every epoch e0 ≤ current
         self._M = np.zeros((64, B))  # M_b(e0)
@@ -438,9 +454,10 @@ class JaakkolaLearner:
         q += bh @ delta
 
         # 5. policy at the distinct visited states, from Q(s,·) at step t
-        qa = q[:, :A]
+        legal = self._legal[us]
+        qa = np.where(legal, q[:, :A], -np.inf)
         mx = qa.max(axis=1)
-        ties = qa >= (mx - self._tol * np.maximum(1.0, np.abs(mx)))[:, None]
+        ties = legal & (qa >= (mx - self._tol * np.maximum(1.0, np.abs(mx)))[:, None])
         greedy = ties / ties.sum(axis=1, keepdims=True)
         eps = self._eps
         self._pi[us] = (1.0 - eps) * self._pi[us] + eps * greedy
