@@ -131,17 +131,51 @@ class SimConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """The level-k training loop."""
+    """The level-k training loop (:mod:`trafficval.rl.levelk`).
+
+    Level k = 1..``levels`` is trained as the best response to drivers that all
+    follow level k-1 (``mixture``: an equal mixture of levels 0..k-1). Experience
+    comes from ``n_envs`` rings of ``sim.n_vehicles`` vehicles, ``learners_per_env``
+    of which are learners; every learner has its own eligibility trace in one
+    shared Jaakkola table. An episode is ``steps_per_episode`` decision steps after
+    a re-placement of the traffic; the traces carry over (a continuing task).
+
+    Defaults (measured, ``benchmarks/train.py``): 12 rings x 8 learners = 96 traces
+    (1.0 GiB of traces over the 177,147 states; throughput is the same as with 16
+    rings, the sim being ~75 % of the time, and fewer traces give more policy updates
+    per learner step); 200 episodes of 200 s = 3.8 M learner steps per level, after
+    which the reward curves of all three levels have flattened; ~5.5 min for the
+    three levels on a 2-core machine, margin for a busy one within 10 min.
+
+    ``learners_per_env``: a small minority of the vehicles (8 of 125, 6 %), so a
+    learner's visible neighbours are level-(k-1) drivers ~95 % of the time while one
+    sim step yields 8 learner steps (1 gives the literal one-learner-per-road
+    version). ``average_fraction``: the exported policy is the visit-weighted mean of
+    the learner's policy over the last ``average_fraction`` of the episodes (0: the
+    final policy), because the learner's policy oscillates around the optimum while
+    its time average converges. ``save_level0``: also write the level-0 rule as
+    ``level-0`` with its visits in the level-1 training traffic (validation then
+    compares it too).
+    """
 
     levels: int = 3
-    episodes: int = 40
+    episodes: int = 200
     steps_per_episode: int = 200
-    n_envs: int = 16
+    n_envs: int = 12
+    learners_per_env: int = 8
     seed: int = 2019
     mixture: bool = False
+    average_fraction: float = 0.5
+    save_level0: bool = False
 
     def __post_init__(self) -> None:
-        _positive(self, "train", "levels", "episodes", "steps_per_episode", "n_envs")
+        _positive(
+            self, "train", "levels", "episodes", "steps_per_episode", "n_envs", "learners_per_env"
+        )
+        if not 0.0 <= self.average_fraction <= 1.0:
+            raise ConfigError(
+                f"train.average_fraction must be in [0, 1], got {self.average_fraction}"
+            )
 
 
 @dataclass(frozen=True)

@@ -294,12 +294,15 @@ def data(ctx: ReportContext) -> list[Section]:
 
 
 def training_diagnostics(ctx: ReportContext) -> list[Section]:
-    """Extension point: reward/entropy curves saved beside the policies by the trainer.
+    """Reward/entropy curves saved beside the policies by the trainer.
 
-    The policy files used are listed in ``ctx.meta["inputs"]["policies"]`` (paths and
-    SHA-256); return a Section with their curves once the trainer writes them.
+    The policy files used are listed in ``ctx.meta["inputs"]["policies"]``; the
+    section (:mod:`trafficval.report.training`) is empty when no diagnostics are
+    found beside them.
     """
-    return []
+    from trafficval.report.training import training_diagnostics as build
+
+    return build(ctx)
 
 
 def recovery(ctx: ReportContext) -> list[Section]:
