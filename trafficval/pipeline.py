@@ -17,7 +17,9 @@ what was made before with the same settings, and records what it did:
 
 ``--demo`` first writes synthetic traffic from a known mixture of the level-0..3
 drivers (:mod:`trafficval.synth`) into ``<out>/synthetic/`` and runs on it, so
-the report also carries the recovery proof.
+the report also carries the recovery proof; the level-0 rule is then saved and
+validated as a model too, and (unless set) the test is the exact one, for which
+the recovery criteria are stated.
 """
 
 from __future__ import annotations
@@ -161,6 +163,8 @@ def run(
         return done
 
     if demo:
+        # level-0 drives a quarter of the synthetic traffic: it must be a model too
+        config = replace(config, train=replace(config.train, save_level0=True))
         done = stage("train")
         policies, summary.policies_reused = ensure_trained(config, out_dir, retrain=retrain)
         done()

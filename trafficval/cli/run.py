@@ -42,9 +42,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         build_parser().error("--demo and --data exclude each other")
 
     def body() -> int:
+        from dataclasses import replace
+
         from trafficval.pipeline import NoDataError, run
 
-        config, _ = resolve_config(args)
+        config, origin = resolve_config(args)
+        if args.demo and origin["validate.method"] == "default":
+            # the recovery proof is stated for the exact test (Conover's is conservative)
+            config = replace(config, validate=replace(config.validate, method="exact"))
         out = args.out or ("reports/demo" if args.demo else "reports/us101")
         t0 = time.perf_counter()
 
