@@ -68,7 +68,9 @@ def reward_figure(diags: Sequence[TrainingDiagnostics]) -> Figure:
     top.set_title("Training: learners' reward per episode")
     top.grid(True, alpha=0.3)
     bottom.set_ylabel("collisions (% of learner steps)")
-    bottom.set_xlabel("episode (each: steps_per_episode decision steps of 1 s)")
+    spe = sorted({int(d.episodes["global_steps"].iloc[0]) for d in diags})
+    each = f"{spe[0]} decision steps" if len(spe) == 1 else "steps_per_episode decision steps"
+    bottom.set_xlabel(f"episode (each: {each} of 1 s)")
     bottom.grid(True, alpha=0.3)
     if diags:
         top.legend(fontsize="small", loc="lower right")
