@@ -109,7 +109,7 @@ from trafficval.rl.diagnostics import (
 from trafficval.rl.jaakkola import JaakkolaLearner
 from trafficval.sim.core import BatchedSim, Driver, PolicyDriver, assign, mixture_assignment
 from trafficval.sim.level0 import Level0Driver, level0_policy
-from trafficval.spaces import N_ACTIONS, StateSpace
+from trafficval.spaces import N_ACTIONS, StateSpace, legal_actions
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
@@ -314,7 +314,9 @@ def train_level(
         )
     except ValueError as exc:
         raise ConfigError(f"sim: {exc}") from None
-    learner = JaakkolaLearner(S, N_ACTIONS, T, config.learner)
+    # a learner on the leftmost (rightmost) lane cannot move left (right): those actions
+    # would be no-ops that the data record as something else (spaces.legal_actions)
+    learner = JaakkolaLearner(S, N_ACTIONS, T, config.learner, legal=legal_actions(config.spaces))
     rng = np.random.default_rng(learner_ss)
     avg_start = E - round(tr.average_fraction * E)
     pi_sum = np.zeros((S, N_ACTIONS))
