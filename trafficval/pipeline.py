@@ -17,9 +17,9 @@ what was made before with the same settings, and records what it did:
 
 ``--demo`` first writes synthetic traffic from a known mixture of the level-0..3
 drivers (:mod:`trafficval.synth`) into ``<out>/synthetic/`` and runs on it, so
-the report also carries the recovery proof; the level-0 rule is then saved and
-validated as a model too, and (unless set) the test is the exact one, for which
-the recovery criteria are stated.
+the report also carries the recovery proof; the level-0 rule is then saved beside
+the trained levels and validated as a model too, and (unless set) the test is the
+exact one, for which the recovery criteria are stated.
 """
 
 from __future__ import annotations
@@ -121,6 +121,15 @@ def ensure_trained(
     return target, False
 
 
+def _add_level0(directory: Path, config: Config) -> None:
+    """Save the level-0 rule beside the trained levels (it drives part of the demo)."""
+    from trafficval.policy import save_policy
+    from trafficval.sim.level0 import level0_policy
+
+    if not (directory / "level-0.json").is_file():
+        save_policy(level0_policy(config.spaces), directory / "level-0")
+
+
 def _copy_policies(src: Path, dst: Path) -> None:
     dst.mkdir(parents=True, exist_ok=True)
     # JSON last: a policy whose JSON exists is complete (trafficval.policy)
@@ -163,10 +172,9 @@ def run(
         return done
 
     if demo:
-        # level-0 drives a quarter of the synthetic traffic: it must be a model too
-        config = replace(config, train=replace(config.train, save_level0=True))
         done = stage("train")
         policies, summary.policies_reused = ensure_trained(config, out_dir, retrain=retrain)
+        _add_level0(policies, config)
         done()
         done = stage("synthesize")
         from trafficval.synth import load_level_policies, synthesize

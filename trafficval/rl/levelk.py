@@ -554,6 +554,7 @@ def train_levels(
 def _level0_policy(config: Config, visits: IntArray) -> Policy:
     base = level0_policy(config.spaces)
     meta = {
+        **base.metadata,  # rule_based: defined in every state, no visit filter
         **provenance(),
         "kind": LEVEL0_KIND,
         "visits": "visits of the level-0 drivers in the level-1 training traffic",
