@@ -17,9 +17,13 @@ what was made before with the same settings, and records what it did:
 
 ``--demo`` first writes synthetic traffic from a known mixture of the level-0..3
 drivers (:mod:`trafficval.synth`) into ``<out>/synthetic/`` and runs on it, so
-the report also carries the recovery proof; the level-0 rule is then saved beside
-the trained levels and validated as a model too, and (unless set) the test is the
-exact one, for which the recovery criteria are stated.
+the report also carries the recovery proof. The synthetic drivers are then tested
+against each level's *observable* action distribution in that traffic, estimated
+from a second, independent synthetic run (:func:`trafficval.synth.observable_models`):
+a policy gives the action a driver chooses, the data show what it did, and the two
+differ where the physics intervenes (a driver at the speed limit who "accelerates"
+is seen to maintain). Unless set, the test is the exact one, for which the
+recovery criteria are stated.
 """
 
 from __future__ import annotations
@@ -121,6 +125,19 @@ def ensure_trained(
     return target, False
 
 
+def _save_models(models: dict[int, object], trained: Path, directory: Path) -> Path:
+    """Save the demo's observable-action models, with the training diagnostics beside them."""
+    from trafficval.policy import Policy, save_policy
+
+    directory.mkdir(parents=True, exist_ok=True)
+    for level, model in models.items():
+        assert isinstance(model, Policy)
+        save_policy(model, directory / f"level-{level}")
+    for extra in (*trained.glob("*.diagnostics.csv"), *trained.glob("*.top-states.csv")):
+        shutil.copy2(extra, directory / extra.name)
+    return directory
+
+
 def _add_level0(directory: Path, config: Config) -> None:
     """Save the level-0 rule beside the trained levels (it drives part of the demo)."""
     from trafficval.policy import save_policy
@@ -177,18 +194,33 @@ def run(
         _add_level0(policies, config)
         done()
         done = stage("synthesize")
-        from trafficval.synth import load_level_policies, synthesize
+        from trafficval.synth import load_level_policies, observable_models, synthesize
 
         levels = [0, *range(1, config.train.levels + 1)]
+        generating = load_level_policies(policies, levels, config)
         syn = synthesize(
             out_dir / "synthetic",
-            load_level_policies(policies, levels, config),
+            generating,
             config,
             minutes=DEMO_MINUTES,
             envs=DEMO_ENVS,
             seed=config.train.seed + 1,
         )
         summary.data, summary.truth = [syn.trajectories], syn.truth
+        done()
+        done = stage("observable models")
+        policies = _save_models(
+            observable_models(
+                generating, config, minutes=DEMO_MINUTES, envs=DEMO_ENVS,
+                seed=config.train.seed + 2,
+            ),
+            policies,
+            out_dir / "models",
+        )  # fmt: skip
+        summary.notes.append(
+            ("models", f"observable action distributions of levels {levels} from an "
+             "independent synthetic run (see the report)")
+        )  # fmt: skip
         done()
     else:
         paths = [Path(p) for p in data] if data else find_data()

@@ -166,3 +166,76 @@ def ensure_policies(
 
             train_levels(replace(config, train=replace(config.train, levels=top)), d)
     return load_level_policies(d, levels, config)
+
+
+def observable_models(
+    policies: Mapping[int, Policy | None],
+    config: Config,
+    *,
+    minutes: float = 10.0,
+    envs: int = 4,
+    seed: int = 2020,
+    weights: Sequence[float] | None = None,
+) -> dict[int, Policy]:
+    """Each level's *observable* action distribution in a synthetic traffic mix.
+
+    A policy gives the action a driver chooses; the data show what it did. The two
+    differ where the physics intervenes: a driver at the 88 km/h limit who
+    "accelerates" is seen to maintain. So the model a synthetic driver of level k
+    must be tested against is policy k *and* the physics of that traffic: the
+    distribution of the data classifier's action per state, over every level-k
+    driver of an independent simulation of the same mixture (another seed, so the
+    tested data are not used to build their own model). Steps that end in a
+    collision are left out, as the ingest leaves them out. States never seen get
+    the policy's own distribution and no visits (so the visit filter skips them).
+    """
+    from trafficval.sim.export import simulate
+    from trafficval.spaces import N_ACTIONS, StateSpace
+
+    levels = tuple(sorted(int(k) for k in policies))
+    w = [1.0] * len(levels) if weights is None else list(weights)
+    drivers = [driver_for(policies[k], config.spaces) for k in levels]
+    sim_seed, assign_seed = np.random.SeedSequence(seed).spawn(2)
+    assignment = mixture_assignment(
+        envs, config.sim.n_vehicles, w, np.random.default_rng(assign_seed)
+    )
+    sim = BatchedSim(
+        envs, drivers=drivers, assignment=assignment, seed=sim_seed,
+        sim=config.sim, spaces=config.spaces, reward=config.reward,
+    )  # fmt: skip
+    run = simulate(sim, max(1, round(minutes * 60.0 / config.sim.step_s)))
+    size = StateSpace(config.spaces).size
+    keep = ~run.collided
+    level = np.broadcast_to(run.levels[None], run.states.shape)[keep]
+    state, action = run.states[keep], run.observed[keep]
+    models: dict[int, Policy] = {}
+    for k in levels:
+        sel = level == k
+        counts = np.bincount(
+            state[sel] * N_ACTIONS + action[sel], minlength=size * N_ACTIONS
+        ).reshape(size, N_ACTIONS)
+        n = counts.sum(axis=1)
+        base = policies[k]
+        if base is None:
+            from trafficval.sim.level0 import level0_probs
+
+            fallback = level0_probs(config.spaces)
+        else:
+            fallback = base.probs
+        probs = np.where(n[:, None] > 0, counts / np.maximum(n, 1)[:, None], fallback)
+        models[k] = Policy(
+            level=k,
+            probs=probs,
+            visits=n.astype(np.int64),
+            spaces=config.spaces,
+            name=f"level-{k}",
+            metadata={
+                "kind": "observable actions of level-k drivers in synthetic traffic",
+                "synth": {"levels": list(levels), "weights": w, "minutes": minutes,
+                          "envs": envs, "seed": seed},
+                "generating_policy": {} if base is None else _policy_identity(base),
+                "clamped_share": float(run.clamped.mean()),
+                "observed_not_chosen_share": float((run.observed != run.actions).mean()),
+            },
+        )  # fmt: skip
+    return models

@@ -80,6 +80,24 @@ def recovery_section(ctx: ReportContext) -> list[Section]:
         f"{verdict} the recovery criteria (>= {100 * ACCEPTANCE_TARGET:.0f}% accepted; uniform "
         "rejected clearly more often).",
     ]
+    observable = [
+        m for m in ctx.meta.get("models", [])
+        if "observable" in str(m.get("metadata", {}).get("kind", ""))
+    ]  # fmt: skip
+    if observable:
+        md = observable[0]["metadata"]
+        paras.append(
+            "Models: each level's observable action distribution in this synthetic traffic, "
+            "estimated from an independent simulation of the same mixture (seed "
+            f"{md.get('synth', {}).get('seed', '?')}), not the policy table itself. A policy "
+            "gives the action a driver chooses; the data show what it did, and the physics "
+            "makes them differ: there a speed bound was reached in "
+            f"{100 * float(md.get('clamped_share', float('nan'))):.0f}% of vehicle-steps and "
+            f"the data's action differs from the chosen one in "
+            f"{100 * float(md.get('observed_not_chosen_share', float('nan'))):.0f}% (a driver at "
+            "88 km/h who 'accelerates' is seen to maintain). Tested against the policy tables "
+            "directly, the generating level is rejected far more often for that reason alone."
+        )
     figs = [
         FigureItem(
             f"recovery_confusion_n{main.n_limit}",
