@@ -31,11 +31,12 @@ from __future__ import annotations
 import os
 import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from trafficval.config import Config
+from trafficval.policy import Policy
 
 DATA_SUFFIXES = (".txt", ".csv", ".zip", ".gz", ".bz2")
 DEMO_MINUTES = 10.0
@@ -125,13 +126,12 @@ def ensure_trained(
     return target, False
 
 
-def _save_models(models: dict[int, object], trained: Path, directory: Path) -> Path:
+def _save_models(models: Mapping[int, Policy], trained: Path, directory: Path) -> Path:
     """Save the demo's observable-action models, with the training diagnostics beside them."""
-    from trafficval.policy import Policy, save_policy
+    from trafficval.policy import save_policy
 
     directory.mkdir(parents=True, exist_ok=True)
     for level, model in models.items():
-        assert isinstance(model, Policy)
         save_policy(model, directory / f"level-{level}")
     for extra in (*trained.glob("*.diagnostics.csv"), *trained.glob("*.top-states.csv")):
         shutil.copy2(extra, directory / extra.name)
