@@ -26,7 +26,7 @@ import pandas as pd
 from trafficval import __version__
 from trafficval.artifacts import file_sha256, provenance, read_parquet, write_parquet
 from trafficval.config import Config
-from trafficval.ingest import IngestError, ReadStats, combine, read_source
+from trafficval.ingest import PARSE_THREADS, IngestError, ReadStats, combine, read_source
 from trafficval.steps import StepStats, decision_steps
 
 CACHE_FORMAT = 1  # bump when the frame-table layout changes
@@ -129,11 +129,13 @@ def build_steps(
     cdir = (cache_dir or default_cache_dir()) if use else None
     location = config.ingest.location.strip().lower()
     summary = IngestSummary(cache="off" if cdir is None else str(cdir))
-    digests = []
     for p in paths:
         if not Path(p).is_file():
             raise IngestError(str(p), "file not found")
-        digests.append(file_sha256(p))
+    # files are hashed and parsed PARSE_THREADS at a time (hashlib and the C parser
+    # release the GIL)
+    with ThreadPoolExecutor(PARSE_THREADS) as pool:
+        digests = list(pool.map(file_sha256, paths))
     summary.files = [
         {"name": Path(p).name, "sha256": d} for p, d in zip(paths, digests, strict=True)
     ]
@@ -155,18 +157,26 @@ def build_steps(
 
     tables, labels, hits = [], [], 0
     stats = ReadStats()
-    with ThreadPoolExecutor(1) as writer:
-        for p, d in zip(paths, digests, strict=True):
+    per_file: list[tuple[pd.DataFrame, StepStats]] = []
+    with ThreadPoolExecutor(1) as writer, ThreadPoolExecutor(PARSE_THREADS) as pool:
+
+        def load(job: tuple[str | Path, str]) -> tuple[pd.DataFrame, ReadStats, bool, Any]:
+            frames, st, hit = load_frames(
+                job[0], location=location, cache_dir=cdir, digest=job[1], writer=writer
+            )
+            # the file's own decision steps, while the other worker parses the next file
+            return frames, st, hit, decision_steps(frames, config)
+
+        jobs = zip(paths, digests, strict=True)
+        for p, (frames, st, hit, result) in zip(paths, pool.map(load, jobs), strict=True):
             if on_file is not None:
                 on_file(Path(p).name)
-            frames, st, hit = load_frames(
-                p, location=location, cache_dir=cdir, digest=d, writer=writer
-            )
             hits += hit
             tables.append(frames)
             labels.append(str(p))
             stats.add(st)
-        steps, step_stats = _steps_of(tables, labels, config)
+            per_file.append(result)
+    steps, step_stats = _steps_of(tables, labels, per_file, config)
     del tables
     _fill(summary, stats, step_stats)
     if cdir is not None:
@@ -185,17 +195,20 @@ def build_steps(
 
 
 def _steps_of(
-    tables: list[pd.DataFrame], labels: list[str], config: Config
+    tables: list[pd.DataFrame],
+    labels: list[str],
+    per_file: list[tuple[pd.DataFrame, StepStats]],
+    config: Config,
 ) -> tuple[pd.DataFrame, list[StepStats]]:
-    """Decision steps of several frame tables.
+    """Decision steps of several files from their own step tables.
 
-    Periods are independent (neighbours live in one frame of one period), so files
-    that share no period are processed one by one, without one big table.
+    Periods are independent (neighbours live in one frame of one period), so when
+    the files share no period their step tables are simply stacked; files that
+    share a period (two halves of one export, say) are combined and redone.
     """
     periods = [set(t["period"].unique()) for t in tables]
-    if sum(map(len, periods)) == len(set().union(*periods)):
-        results = [decision_steps(t, config) for t in tables]
-    else:
+    results = per_file
+    if sum(map(len, periods)) != len(set().union(*periods)):
         results = [decision_steps(combine(tables, labels), config)]
     steps = [r[0] for r in results]
     out = steps[0] if len(steps) == 1 else pd.concat(steps, ignore_index=True)

@@ -25,12 +25,10 @@ import bz2
 import csv
 import gzip
 import io
-import itertools
 import re
 import zipfile
 import zlib
-from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -117,6 +115,7 @@ class _Member:
     label: str  # for messages: "file" or "archive.zip:member"
     name: str  # the name that carries the period ("trajectories-0750am-0805am.txt")
     opener: object  # callable returning a binary stream
+    path: Path | None = None  # the file itself when it is plain (pandas reads paths fastest)
 
 
 def _members(path: Path) -> list[_Member]:
@@ -142,7 +141,7 @@ def _members(path: Path) -> list[_Member]:
         return [_Member(str(path), path.name[:-3], lambda: gzip.open(path, "rb"))]
     if name.endswith(".bz2"):
         return [_Member(str(path), path.name[:-4], lambda: bz2.open(path, "rb"))]
-    return [_Member(str(path), path.name, lambda: open(path, "rb"))]
+    return [_Member(str(path), path.name, lambda: open(path, "rb"), path)]
 
 
 _CORRUPT = (EOFError, zlib.error, zipfile.BadZipFile, OSError)
@@ -156,8 +155,13 @@ def _peek(member: _Member) -> bytes:
         raise IngestError(member.label, f"cannot read: truncated or corrupt ({exc})") from None
 
 
-def _parse_numeric(df: pd.DataFrame, label: str, columns: list[str], first_line: int) -> None:
-    """Make ``columns`` float64 in place; a non-numeric cell is an error naming line and value."""
+def _parse_numeric(
+    df: pd.DataFrame, label: str, columns: list[str], first_line: Callable[[], int]
+) -> None:
+    """Make ``columns`` float64 in place; a non-numeric cell is an error naming line and value.
+
+    ``first_line`` gives the file line of the first row, only when an error needs it.
+    """
     for col in columns:
         if col not in df.columns or pd.api.types.is_numeric_dtype(df[col].dtype):
             continue
@@ -168,13 +172,12 @@ def _parse_numeric(df: pd.DataFrame, label: str, columns: list[str], first_line:
             i = int(np.flatnonzero(bad.to_numpy())[0])
             raise IngestError(
                 label,
-                f"non-numeric value {df[col].iloc[i]!r} in column {col} (line {i + first_line})",
+                f"non-numeric value {df[col].iloc[i]!r} in column {col} (line {i + first_line()})",
             )
         df[col] = num.astype("float64")
 
 
-PARSE_THREADS = 2  # pandas' C parser releases the GIL: two chunks parse in parallel
-_MIN_CHUNK_BYTES = 8 << 20  # below this, one chunk (thread start-up is not free)
+PARSE_THREADS = 2  # files parsed at once: pandas' C parser releases the GIL
 
 
 def _read_all(member: _Member) -> bytes:
@@ -185,58 +188,29 @@ def _read_all(member: _Member) -> bytes:
         raise IngestError(member.label, f"truncated or corrupt archive ({exc})") from None
 
 
-def _chunks(data: bytes, start: int) -> list[tuple[int, int, int]]:
-    """Split ``data[start:]`` at line ends: (begin, end, first line number) per chunk."""
-    n = min(PARSE_THREADS, max(1, (len(data) - start) // _MIN_CHUNK_BYTES))
-    bounds = [start]
-    for k in range(1, n):
-        cut = data.find(b"\n", start + (len(data) - start) * k // n)
-        if cut < 0:
-            break
-        bounds.append(cut + 1)
-    bounds.append(len(data))
-    out, line = [], data.count(b"\n", 0, start) + 1
-    for a, b in itertools.pairwise(bounds):
-        if b > a:
-            out.append((a, b, line))
-            line += data.count(b"\n", a, b)
-    return out
-
-
-def _parse_parallel(
-    member: _Member, data: bytes, start: int, numeric: list[str], **kwargs: object
+def _parse(
+    member: _Member, source: object, numeric: list[str], first_line: int, **kwargs: object
 ) -> dict[str, np.ndarray]:
-    """``pd.read_csv`` over line-aligned chunks of ``data`` in threads, as column arrays.
+    """``pd.read_csv`` of ``source`` (a path or a binary stream) as column arrays.
 
-    Columns in ``numeric`` become float64 (a non-numeric cell is an error naming its
-    line); chunks are joined with ``np.concatenate``, cheaper than ``pd.concat``.
+    Columns in ``numeric`` become float64; a non-numeric cell is an error naming its
+    line. All columns are parsed and the needed ones kept: with whitespace separators
+    pandas' ``usecols`` is slower than parsing everything, and a path is read about
+    twice as fast as an in-memory buffer.
     """
-    parts = _chunks(data, start)
-
-    def parse(part: tuple[int, int, int]) -> pd.DataFrame:
-        a, b, line = part
-        try:
-            df = pd.read_csv(io.BytesIO(data[a:b]), engine="c", header=None, **kwargs)  # type: ignore[call-overload]
-        except pd.errors.EmptyDataError:
-            return pd.DataFrame()
-        except pd.errors.ParserError as exc:
-            msg = re.sub(r"line (\d+)", lambda m: f"line {int(m.group(1)) + line - 1}", str(exc))
-            raise IngestError(member.label, f"malformed row ({msg.strip()})") from None
-        except UnicodeDecodeError:
-            raise IngestError(member.label, "not UTF-8 text") from None
-        _parse_numeric(df, member.label, numeric, first_line=line)
-        return df
-
-    if len(parts) <= 1:
-        frames = [parse(part) for part in parts]
-    else:
-        with ThreadPoolExecutor(len(parts)) as pool:
-            frames = list(pool.map(parse, parts))
-    frames = [f for f in frames if len(f.columns)]
-    names = [str(c) for c in kwargs["usecols"]]  # type: ignore[attr-defined]
-    if not frames:
-        return {c: np.empty(0) for c in names}
-    return {c: np.concatenate([f[c].to_numpy() for f in frames]) for c in frames[0].columns}
+    try:
+        df = pd.read_csv(source, engine="c", header=None, **kwargs)  # type: ignore[call-overload]
+    except pd.errors.EmptyDataError:
+        df = pd.DataFrame(columns=kwargs.get("names"))  # type: ignore[arg-type,call-overload]
+    except pd.errors.ParserError as exc:
+        msg = re.sub(r"line (\d+)", lambda m: f"line {int(m.group(1)) + first_line - 1}", str(exc))
+        raise IngestError(member.label, f"malformed row ({msg.strip()})") from None
+    except UnicodeDecodeError:
+        raise IngestError(member.label, "not UTF-8 text") from None
+    except _CORRUPT as exc:
+        raise IngestError(member.label, f"truncated or corrupt archive ({exc})") from None
+    _parse_numeric(df, member.label, numeric, first_line=lambda: first_line)
+    return {c: df[c].to_numpy() for c in (*numeric, *(["Location"] if "Location" in df else []))}
 
 
 def _read_whitespace(member: _Member, head: bytes) -> dict[str, np.ndarray]:
@@ -247,11 +221,15 @@ def _read_whitespace(member: _Member, head: bytes) -> dict[str, np.ndarray]:
             f"expected {len(WHITESPACE_COLUMNS)} whitespace-separated columns "
             f"(FHWA layout), found {len(first)} on line 1",
         )
-    usecols = [c for c in WHITESPACE_COLUMNS if c in REQUIRED_COLUMNS or c in _OPTIONAL_USED]
-    data = _read_all(member)
-    return _parse_parallel(
-        member, data, 0, usecols, sep=r"\s+", names=list(WHITESPACE_COLUMNS), usecols=usecols
-    )
+    used = [c for c in WHITESPACE_COLUMNS if c in REQUIRED_COLUMNS or c in _OPTIONAL_USED]
+    names = list(WHITESPACE_COLUMNS)
+    if member.path is not None:
+        return _parse(member, member.path, used, 1, sep=r"\s+", names=names)
+    try:
+        with member.opener() as fh:  # type: ignore[operator]
+            return _parse(member, fh, used, 1, sep=r"\s+", names=names)
+    except _CORRUPT as exc:
+        raise IngestError(member.label, f"truncated or corrupt archive ({exc})") from None
 
 
 def _read_header_csv(member: _Member) -> dict[str, np.ndarray]:
@@ -279,9 +257,10 @@ def _read_header_csv(member: _Member) -> dict[str, np.ndarray]:
     if fast is not None:
         return fast
     # the slower reader finds and names the offending cell
-    return _parse_parallel(
-        member, data, min(eol + 1, len(data)), numeric, names=canon, usecols=keep,
-        thousands=",", low_memory=False, encoding="utf-8",
+    body = io.BytesIO(memoryview(data)[min(eol + 1, len(data)) :])
+    return _parse(
+        member, body, numeric, 2, names=canon, usecols=keep, thousands=",",
+        low_memory=False, encoding="utf-8",
     )  # fmt: skip
 
 
