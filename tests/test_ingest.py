@@ -118,6 +118,15 @@ BAD_CASES = {
         lambda p, raw: _csv(p / "n.csv", raw.astype({"v_Vel": object}).assign(v_Vel="fast")),
         "non-numeric value 'fast' in column v_Vel (line 2)",
     ),
+    "non-numeric-whitespace": (
+        lambda p, raw: write_text(
+            p / "w.txt",
+            write_whitespace(raw, p / "w0.txt").read_text().replace(
+                repr(float(raw.v_Vel.iloc[2])), "fast", 1
+            ),
+        ),
+        "non-numeric value 'fast' in column v_Vel (line 3)",
+    ),
     "nan": (
         lambda p, raw: _csv(
             p / "nan.csv", raw.assign(Lane_ID=np.where(raw.index == 5, np.nan, raw.Lane_ID))

@@ -223,13 +223,22 @@ def _read_whitespace(member: _Member, head: bytes) -> dict[str, np.ndarray]:
         )
     used = [c for c in WHITESPACE_COLUMNS if c in REQUIRED_COLUMNS or c in _OPTIONAL_USED]
     names = list(WHITESPACE_COLUMNS)
-    if member.path is not None:
-        return _parse(member, member.path, used, 1, sep=r"\s+", names=names)
-    try:
-        with member.opener() as fh:  # type: ignore[operator]
-            return _parse(member, fh, used, 1, sep=r"\s+", names=names)
-    except _CORRUPT as exc:
-        raise IngestError(member.label, f"truncated or corrupt archive ({exc})") from None
+
+    def parse(**typed: object) -> dict[str, np.ndarray]:
+        if member.path is not None:
+            return _parse(member, member.path, used, 1, sep=r"\s+", names=names, **typed)
+        try:
+            with member.opener() as fh:  # type: ignore[operator]
+                return _parse(member, fh, used, 1, sep=r"\s+", names=names, **typed)
+        except _CORRUPT as exc:
+            raise IngestError(member.label, f"truncated or corrupt archive ({exc})") from None
+
+    try:  # every FHWA column is a number: telling pandas so saves ~10% of the parse
+        return parse(dtype=np.float64)
+    except IngestError:
+        raise
+    except ValueError:  # a cell that is not a number: the untyped parse names its line
+        return parse()
 
 
 def _read_header_csv(member: _Member) -> dict[str, np.ndarray]:
