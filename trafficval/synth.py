@@ -61,6 +61,39 @@ def load_level_policies(
     return found
 
 
+def mixture_sim(
+    policies: Mapping[int, Policy | None],
+    config: Config,
+    *,
+    envs: int,
+    seed: int,
+    weights: Sequence[float] | None = None,
+) -> tuple[BatchedSim, tuple[int, ...], list[float]]:
+    """A simulator whose drivers are a known mixture of ``policies`` (by level).
+
+    The root seed is split in two: one stream for the simulation, one for which
+    vehicle follows which level (:func:`~trafficval.sim.core.mixture_assignment`).
+    """
+    if envs < 1:
+        raise ValueError(f"envs must be >= 1, got {envs}")
+    levels = tuple(sorted(int(k) for k in policies))
+    if not levels:
+        raise ValueError("no levels to simulate")
+    w = [1.0] * len(levels) if weights is None else list(weights)
+    if len(w) != len(levels):
+        raise ValueError(f"{len(w)} weights for {len(levels)} levels")
+    drivers = [driver_for(policies[k], config.spaces) for k in levels]
+    sim_seed, assign_seed = np.random.SeedSequence(seed).spawn(2)
+    assignment = mixture_assignment(
+        envs, config.sim.n_vehicles, w, np.random.default_rng(assign_seed)
+    )
+    sim = BatchedSim(
+        envs, drivers=drivers, assignment=assignment, seed=sim_seed,
+        sim=config.sim, spaces=config.spaces, reward=config.reward,
+    )  # fmt: skip
+    return sim, levels, w
+
+
 def synthesize(
     out_dir: str | Path,
     policies: Mapping[int, Policy | None],
@@ -94,29 +127,7 @@ def synthesize(
     """
     if not minutes > 0:
         raise ValueError(f"minutes must be > 0, got {minutes}")
-    if envs < 1:
-        raise ValueError(f"envs must be >= 1, got {envs}")
-    levels = tuple(sorted(int(k) for k in policies))
-    if not levels:
-        raise ValueError("no levels to simulate")
-    w = [1.0] * len(levels) if weights is None else list(weights)
-    if len(w) != len(levels):
-        raise ValueError(f"{len(w)} weights for {len(levels)} levels")
-    drivers = [driver_for(policies[k], config.spaces) for k in levels]
-    root = np.random.SeedSequence(seed)
-    sim_seed, assign_seed = root.spawn(2)
-    assignment = mixture_assignment(
-        envs, config.sim.n_vehicles, w, np.random.default_rng(assign_seed)
-    )
-    sim = BatchedSim(
-        envs,
-        drivers=drivers,
-        assignment=assignment,
-        seed=sim_seed,
-        sim=config.sim,
-        spaces=config.spaces,
-        reward=config.reward,
-    )
+    sim, levels, w = mixture_sim(policies, config, envs=envs, seed=seed, weights=weights)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     n_steps = max(1, round(minutes * 60.0 / config.sim.step_s))
@@ -192,17 +203,7 @@ def observable_models(
     from trafficval.sim.export import simulate
     from trafficval.spaces import N_ACTIONS, StateSpace
 
-    levels = tuple(sorted(int(k) for k in policies))
-    w = [1.0] * len(levels) if weights is None else list(weights)
-    drivers = [driver_for(policies[k], config.spaces) for k in levels]
-    sim_seed, assign_seed = np.random.SeedSequence(seed).spawn(2)
-    assignment = mixture_assignment(
-        envs, config.sim.n_vehicles, w, np.random.default_rng(assign_seed)
-    )
-    sim = BatchedSim(
-        envs, drivers=drivers, assignment=assignment, seed=sim_seed,
-        sim=config.sim, spaces=config.spaces, reward=config.reward,
-    )  # fmt: skip
+    sim, levels, w = mixture_sim(policies, config, envs=envs, seed=seed, weights=weights)
     run = simulate(sim, max(1, round(minutes * 60.0 / config.sim.step_s)))
     size = StateSpace(config.spaces).size
     keep = ~run.collided
