@@ -252,14 +252,11 @@ def run(
     done()
 
     done = stage("report")
-    report_config = config.report
-    if demo:
-        report_config = replace(report_config, title=f"{report_config.title}: SYNTHETIC demo data")
     write_report(
         out_dir / "results.parquet",
         out_dir,
         steps_path=out_dir / "steps.parquet",
-        config=report_config,
+        config=config.report,
     )
     done()
     return summary

@@ -136,12 +136,22 @@ def make_context(
         summary=summary,
         headline=headline(summary),
         comparisons=comparisons(summary),
-        config=config or ReportConfig(),
+        config=_labelled(config or ReportConfig(), results, steps_meta),
         spaces=spaces,
         steps=steps,
         steps_meta=steps_meta,
         inputs=dict(inputs or {}),
     )
+
+
+def _labelled(
+    config: ReportConfig, results: pd.DataFrame, steps_meta: dict[str, Any] | None
+) -> ReportConfig:
+    """Mark the title of a report on synthetic data (known drivers) unmistakably."""
+    synthetic = "true_level" in results.columns or bool((steps_meta or {}).get("synthetic"))
+    if synthetic and "SYNTHETIC" not in config.title:
+        return dataclasses.replace(config, title=f"{config.title}: SYNTHETIC data")
+    return config
 
 
 def default_sections() -> list[SectionBuilder]:
