@@ -34,6 +34,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 from trafficval.config import Config
 from trafficval.policy import Policy
@@ -103,11 +104,12 @@ def ensure_trained(
     *,
     retrain: bool = False,
     use_cache: bool = True,
-    progress: Callable[[str], None] | None = None,
+    progress: Any = None,
 ) -> tuple[Path, bool]:
     """Policies for levels 1..K in ``out``, trained or copied from the cache.
 
     Returns the policy folder and whether cached policies were reused.
+    ``progress`` is a :class:`trafficval.rl.levelk.TrainingProgress` (or None).
     """
     from trafficval.rl.levelk import policies_match, train_levels
 
@@ -118,9 +120,7 @@ def ensure_trained(
     if use_cache and not retrain and policies_match(cached, config):
         _copy_policies(cached, target)
         return target, True
-    if progress is not None:
-        progress("training level-k policies")
-    train_levels(config, target)
+    train_levels(config, target, progress=progress)
     if use_cache:
         _copy_policies(target, cached)
     return target, False
@@ -166,6 +166,7 @@ def run(
     retrain: bool = False,
     seed: int | None = None,
     on_stage: Callable[[str], None] | None = None,
+    train_progress: Any = None,
 ) -> RunSummary:
     """Ingest -> train -> validate -> report; see the module docstring."""
     from trafficval.dataset import build_steps, write_steps
@@ -190,7 +191,9 @@ def run(
 
     if demo:
         done = stage("train")
-        policies, summary.policies_reused = ensure_trained(config, out_dir, retrain=retrain)
+        policies, summary.policies_reused = ensure_trained(
+            config, out_dir, retrain=retrain, progress=train_progress
+        )
         _add_level0(policies, config)
         done()
         done = stage("synthesize")
@@ -241,7 +244,9 @@ def run(
 
     if not demo:
         done = stage("train")
-        policies, summary.policies_reused = ensure_trained(config, out_dir, retrain=retrain)
+        policies, summary.policies_reused = ensure_trained(
+            config, out_dir, retrain=retrain, progress=train_progress
+        )
         done()
 
     done = stage("validate")

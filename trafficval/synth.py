@@ -19,6 +19,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -164,9 +165,12 @@ def _policy_identity(policy: Policy) -> dict[str, object]:
 
 
 def ensure_policies(
-    directory: str | Path, levels: Sequence[int], config: Config, *, quiet: bool = True
+    directory: str | Path, levels: Sequence[int], config: Config, *, progress: Any = None
 ) -> dict[int, Policy | None]:
-    """Level policies from ``directory``, training the missing ones there first."""
+    """Level policies from ``directory``, training the missing ones there first.
+
+    ``progress``: a :class:`trafficval.rl.levelk.TrainingProgress` for that training.
+    """
     d = Path(directory)
     top = max((int(k) for k in levels), default=0)
     if top > 0:
@@ -175,7 +179,8 @@ def ensure_policies(
         except PolicyError:
             from trafficval.rl.levelk import train_levels
 
-            train_levels(replace(config, train=replace(config.train, levels=top)), d)
+            cfg = replace(config, train=replace(config.train, levels=top))
+            train_levels(cfg, d, progress=progress)
     return load_level_policies(d, levels, config)
 
 

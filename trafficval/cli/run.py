@@ -58,9 +58,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"[{time.perf_counter() - t0:6.1f} s] {name} ...", file=sys.stderr)
 
         try:
+            from trafficval.cli.train import BarProgress
+
             summary = run(
                 config, out, data=args.data, demo=args.demo, retrain=args.retrain,
                 seed=args.seed, on_stage=on_stage,
+                train_progress=BarProgress(args.quiet, config.train.levels),
             )  # fmt: skip
         except NoDataError as exc:
             print(f"trafficval: {exc}", file=sys.stderr)

@@ -58,7 +58,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         seed = config.train.seed if args.seed is None else args.seed
         out = Path(args.out)
         pol_dir = Path(args.policies) if args.policies else out / "policies"
-        policies = ensure_policies(pol_dir, args.levels, config, quiet=args.quiet)
+        from trafficval.cli.train import BarProgress
+
+        bars = BarProgress(args.quiet, max(args.levels))
+        policies = ensure_policies(pol_dir, args.levels, config, progress=bars)
         n_steps = max(1, round(args.minutes * 60.0 / config.sim.step_s))
         with tqdm(total=n_steps, desc="simulate", unit="step", leave=False,
                   disable=args.quiet or None) as bar:  # fmt: skip
