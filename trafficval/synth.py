@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from trafficval.artifacts import provenance
 from trafficval.config import Config
 from trafficval.policy import Policy, PolicyError, find_policies, load_policy
 from trafficval.sim.core import BatchedSim, driver_for, mixture_assignment
@@ -236,7 +237,9 @@ def observable_models(
             spaces=config.spaces,
             name=f"level-{k}",
             metadata={
+                **provenance(),
                 "kind": "observable actions of level-k drivers in synthetic traffic",
+                "config_digest": config.digest("spaces", "sim", "reward"),
                 "synth": {"levels": list(levels), "weights": w, "minutes": minutes,
                           "envs": envs, "seed": seed},
                 "generating_policy": {} if base is None else _policy_identity(base),

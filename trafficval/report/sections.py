@@ -327,6 +327,19 @@ def provenance(ctx: ReportContext) -> list[Section]:
         ),
     ]
     rows += [(f"validate.{k}", v) for k, v in config_rows(_vcfg(ctx))]
+    for m in ctx.meta.get("models", []):
+        md = m.get("metadata", {}) or {}
+        seed = md.get("seed", md.get("synth", {}).get("seed") if md.get("synth") else None)
+        if seed is None and not md:
+            continue
+        rows.append(
+            (
+                f"model {m.get('name')}",
+                f"{md.get('kind', 'policy')}; seed {seed if seed is not None else '-'}; "
+                f"trafficval {md.get('trafficval_version', '?')}; "
+                f"settings digest {md.get('config_digest', '-')}",
+            )
+        )
     if ctx.spaces is not None:
         rows += [(f"spaces.{k}", v) for k, v in config_rows(dataclasses.asdict(ctx.spaces))]
     rows += [(f"report.{k}", v) for k, v in config_rows(ctx.config)]
