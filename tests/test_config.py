@@ -77,3 +77,18 @@ def test_bad_override() -> None:
         load_config(overrides=["alpha=0.1"])
     config, _ = load_config(overrides=["learner.gamma_tau_steps=inf"])
     assert config.learner.gamma_tau_steps == float("inf")
+
+
+def test_a_trafficval_toml_in_the_working_directory_is_picked_up(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from trafficval.cli import main
+
+    (tmp_path / "trafficval.toml").write_text("[validate]\nalpha = 0.01\n")
+    monkeypatch.chdir(tmp_path)
+    assert main(["config", "--show", "--set", "train.seed=5"]) == 0
+    out = capsys.readouterr().out
+    alpha = next(line for line in out.splitlines() if line.startswith("alpha"))
+    seed = next(line for line in out.splitlines() if line.startswith("seed"))
+    assert "0.01" in alpha and alpha.endswith("# trafficval.toml")
+    assert "5" in seed and seed.endswith("# command line")
