@@ -93,9 +93,10 @@ def no_data_message(directory: Path) -> str:
 def policy_cache_dir(config: Config) -> Path:
     from trafficval import __version__
     from trafficval.dataset import default_cache_dir
+    from trafficval.rl.levelk import config_digest
 
-    digest = config.digest("spaces", "sim", "reward", "learner", "train")
-    return default_cache_dir() / "policies" / f"{digest}-{__version__}"
+    # the trainer's own digest, so the cache key and policies_match never disagree
+    return default_cache_dir() / "policies" / f"{config_digest(config)}-{__version__}"
 
 
 def ensure_trained(
