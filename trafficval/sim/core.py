@@ -52,7 +52,6 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from functools import cached_property
 from typing import Any, Protocol
 
 import numpy as np
@@ -60,17 +59,11 @@ import numpy.typing as npt
 
 from trafficval.config import RewardConfig, SimConfig, SpacesConfig
 from trafficval.policy import Policy
-from trafficval.scene import find_neighbours
+from trafficval.scene import POSITION_RESOLUTION_M
+from trafficval.sim import kernels
 from trafficval.sim.level0 import Level0Driver
 from trafficval.sim.reward import RewardTerms, reward_terms
-from trafficval.spaces import (
-    Action,
-    Slot,
-    StateSpace,
-    classify_action,
-    observe,
-    sample_acceleration,
-)
+from trafficval.spaces import N_SLOTS, Action, Slot, StateSpace, sample_acceleration
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
@@ -251,55 +244,50 @@ def advance(
 class Observation:
     """The scene of every vehicle at a decision instant, arrays of shape (B, N[, 5]).
 
-    The scene code works on rows sorted by (env, lane, position); ``states`` is put
-    back in (env, vehicle) order at once, the other arrays only when first read
-    (most training steps need only the states and the front distance class).
+    Built by :func:`trafficval.sim.kernels.ring_scene` in (env, vehicle) order.
     """
 
-    def __init__(self, shape: tuple[int, int], order: IntArray, sorted_: dict[str, Any]) -> None:
-        self._shape = shape
-        self._order = order
-        self._sorted = sorted_
-        self.states: IntArray = self._unsort("states")
+    def __init__(self, arrays: dict[str, Any]) -> None:
+        self._arrays = arrays
+        self.states: IntArray = arrays["states"]
 
-    def _unsort(self, name: str) -> Any:
-        src = self._sorted[name]
-        out = np.empty_like(src)
-        out[self._order] = src
-        return out.reshape(self._shape + src.shape[1:])
-
-    @cached_property
+    @property
     def distance(self) -> IntArray:
         """Distance class per slot, (B, N, 5)."""
-        return self._unsort("distance")  # type: ignore[no-any-return]
+        return self._arrays["distance"]  # type: ignore[no-any-return]
 
-    @cached_property
+    @property
     def motion(self) -> IntArray:
         """Motion class per slot, (B, N, 5)."""
-        return self._unsort("motion")  # type: ignore[no-any-return]
+        return self._arrays["motion"]  # type: ignore[no-any-return]
 
-    @cached_property
+    @property
     def lane_position(self) -> IntArray:
-        return self._unsort("lane_position")  # type: ignore[no-any-return]
+        return self._arrays["lane_position"]  # type: ignore[no-any-return]
 
-    @cached_property
+    @property
     def gap_m(self) -> FloatArray:
         """Gap per slot (NaN if absent), (B, N, 5)."""
-        return self._unsort("gap_m")  # type: ignore[no-any-return]
+        return self._arrays["gap_m"]  # type: ignore[no-any-return]
 
-    @cached_property
+    @property
     def closing_mps(self) -> FloatArray:
-        return self._unsort("closing_mps")  # type: ignore[no-any-return]
+        return self._arrays["closing_mps"]  # type: ignore[no-any-return]
 
-    @cached_property
+    @property
+    def index(self) -> IntArray:
+        """Vehicle index (within the env) of the neighbour in each slot, -1 if none."""
+        return self._arrays["index"]  # type: ignore[no-any-return]
+
+    @property
     def front(self) -> IntArray:
         """Vehicle index (within the env) of the front neighbour, -1 if none."""
-        return self._unsort("front")  # type: ignore[no-any-return]
+        return self._arrays["index"][:, :, Slot.FRONT]  # type: ignore[no-any-return]
 
-    @cached_property
+    @property
     def front_distance(self) -> IntArray:
         """Distance class of the front slot, (B, N)."""
-        return self._unsort("front_distance")  # type: ignore[no-any-return]
+        return self._arrays["distance"][:, :, Slot.FRONT]  # type: ignore[no-any-return]
 
 
 @dataclass(frozen=True)
@@ -523,31 +511,19 @@ class BatchedSim:
             Actions of the k :data:`EXTERNAL` vehicles of each env, in column order
             (e.g. the learner's action as ``a[:, None]``).
         """
-        cfg = self.sim
-        L, dt, nl = cfg.road_length_m, cfg.step_s, cfg.n_lanes
         obs0 = self.observation
         act = self.choose(actions, external)
         accel = sample_acceleration(act, self._brng, self.spaces)  # type: ignore[arg-type]
         y0, v0, lane0 = self.y, self.v, self.lane
-        target = lane0 + (act == Action.MOVE_RIGHT) - (act == Action.MOVE_LEFT)
-        blocked = (target < 1) | (target > nl)
-        lane1 = np.where(blocked, lane0, target)
-        disp, v1 = advance(v0, accel, dt, cfg.v_min_mps, cfg.v_max_mps)
-        clamped = (v0 + accel * dt > cfg.v_max_mps) | (v0 + accel * dt < cfg.v_min_mps)
-        y1 = y0 + disp
-        y1 = np.where(y1 >= L, y1 - L, y1)
-        observed = classify_action((v1 - v0) / dt, lane1 - lane0, self.spaces)
-
-        order = self._order(y1, lane1)
-        collided = self._collisions(order, y1, disp, lane1)
+        lane1, blocked, disp, v1, clamped, y1, observed = self._move(act, accel)
+        collided = self._collisions(y1, disp, lane1)
         vbar = v1.mean(axis=1, keepdims=True)
         y_new, v_new, lane_new = y1, v1, lane1
         if collided.any():
             y_new, v_new, lane_new = y1.copy(), v1.copy(), lane1.copy()
-            self._replace(collided, order, y_new, v_new, lane_new, vbar[:, 0])
-            order = self._order(y_new, lane_new)
+            self._replace(collided, y_new, v_new, lane_new, vbar[:, 0])
         self.y, self.v, self.lane = y_new, v_new, lane_new
-        self.observation = self._observe(order)
+        self.observation = self._observe()
         terms = reward_terms(
             collided, v1, vbar, self.observation.front_distance, act, self.reward_config
         )
@@ -571,56 +547,46 @@ class BatchedSim:
         )
 
     # ------------------------------------------------------------------ internals
-    def _order(self, y: FloatArray, lane: IntArray) -> IntArray:
-        """Flat row order by (env, lane, position): stable, so ties keep row order."""
-        key = (self._seg_base + (lane - 1)) * (2.0 * self.sim.road_length_m) + y
-        return np.argsort(key, axis=None, kind="stable")
+    # One compiled kernel per part (trafficval.sim.kernels); tests/numpy_core.py holds
+    # the numpy definitions they are checked against, bit for bit.
+    def _move(self, act: IntArray, accel: FloatArray) -> tuple[Any, ...]:
+        """Lane targets, clamped kinematics and the data-classified action of the step."""
+        cfg, sp = self.sim, self.spaces
+        shape = act.shape
+        lane1 = np.empty(shape, np.int64)
+        blocked = np.empty(shape, np.bool_)
+        disp, v1, y1 = np.empty(shape), np.empty(shape), np.empty(shape)
+        clamped = np.empty(shape, np.bool_)
+        observed = np.empty(shape, np.int64)
+        kernels.move(
+            np.ascontiguousarray(act, dtype=np.int64),
+            np.ascontiguousarray(accel, dtype=np.float64),
+            self.y, self.v, self.lane, cfg.n_lanes, cfg.road_length_m, cfg.step_s,
+            cfg.v_min_mps, cfg.v_max_mps, sp.maintain_mps2, sp.hard_mps2,
+            lane1, blocked, disp, v1, clamped, y1, observed,
+        )  # fmt: skip
+        return lane1, blocked, disp, v1, clamped, y1, observed
 
-    def _collisions(
-        self, order: IntArray, y1: FloatArray, disp: FloatArray, lane1: IntArray
-    ) -> BoolArray:
+    def _collisions(self, y1: FloatArray, disp: FloatArray, lane1: IntArray) -> BoolArray:
         """Vehicles that overlap at the end of the step or passed through another one.
 
-        Rows are in (env, end lane, end position) order; each segment is doubled with
-        a copy one lap ahead so pairs across the seam are adjacent too. With ``w``
-        the start position in the end frame (``y_end - displacement``), a vehicle
-        passed through another iff some vehicle before it in the sequence has a
-        larger ``w`` or some vehicle after it a smaller one (prefix max / suffix min;
-        segments kept apart by an offset), and it overlaps its nearest end
-        neighbour iff that one is closer than a vehicle length.
+        Per (env, end lane) the vehicles by end position are doubled with a copy one
+        lap ahead, so pairs across the seam are adjacent too. With ``w`` the start
+        position in the end frame (``y_end - displacement``), a vehicle passed through
+        another iff some vehicle before it in the sequence has a larger ``w`` or some
+        vehicle after it a smaller one (prefix max / suffix min), and it overlaps its
+        nearest end neighbour iff that one is closer than a vehicle length.
         """
-        L, length = self.sim.road_length_m, self.sim.vehicle_length_m
-        n = order.size
-        seg = (self._seg_base + (lane1 - 1)).ravel()[order]
-        ys = y1.ravel()[order]
-        ws = ys - disp.ravel()[order]
-        counts = np.bincount(seg, minlength=self.n_envs * self.sim.n_lanes)
-        starts = np.cumsum(counts) - counts
-        orig = np.arange(n) + starts[seg]
-        ghost = orig + counts[seg]
-        Y = np.empty(2 * n)
-        W = np.empty(2 * n)
-        S = np.empty(2 * n, dtype=np.int64)
-        V = np.empty(2 * n, dtype=np.int64)
-        Y[orig], Y[ghost] = ys, ys + L
-        W[orig], W[ghost] = ws, ws + L
-        S[orig] = S[ghost] = seg
-        V[orig] = V[ghost] = order
-        close = (S[1:] == S[:-1]) & (Y[1:] - Y[:-1] < length)
-        Wo = W + S * (4.0 * L)  # w lies in (-v_max dt, 2L): segments never interact
-        passed_ahead = np.maximum.accumulate(Wo)[:-1] > Wo[1:]  # element p+1 was ahead of...
-        passed_behind = np.minimum.accumulate(Wo[::-1])[::-1][1:] < Wo[:-1]  # p was behind...
-        hit = np.zeros(2 * n, dtype=bool)
-        hit[1:] |= close | passed_ahead
-        hit[:-1] |= close | passed_behind
-        out = np.zeros(n, dtype=bool)
-        out[V[hit]] = True
-        return out.reshape(self.n_envs, self.n_vehicles)
+        out = np.empty(y1.shape, np.bool_)
+        kernels.collisions(
+            y1, disp, lane1, self.sim.n_lanes, self.sim.road_length_m,
+            self.sim.vehicle_length_m, out,
+        )  # fmt: skip
+        return out
 
     def _replace(
         self,
         collided: BoolArray,
-        order: IntArray,
         y: FloatArray,
         v: FloatArray,
         lane: IntArray,
@@ -629,80 +595,38 @@ class BatchedSim:
         """Re-place colliders (in place): middle of the largest gap of a random lane.
 
         The gaps between consecutive front bumpers of the vehicles that stay are
-        laid out per (env, lane) once (``order`` sorts rows by env, lane and
-        position); then the r-th collider of every environment is placed in round
-        r, all environments at once: a random lane from the environment's own
-        generator (colliders in vehicle order), that lane's largest gap, or the
-        environment's largest if it is shorter than two vehicle lengths. A placed
+        laid out per (env, lane); then the colliders of every environment are placed
+        one by one in vehicle order: a random lane from the environment's own
+        generator, that lane's largest gap, or the environment's largest if it is
+        shorter than two vehicle lengths, at the environment's mean speed. A placed
         collider splits its gap in two halves, so two colliders never share one.
-        Rounds = the largest number of colliders of one environment.
         """
-        cfg = self.sim
-        B, nl, L, two_len = self.n_envs, cfg.n_lanes, cfg.road_length_m, 2 * cfg.vehicle_length_m
-        keep = order[~collided.ravel()[order]]
-        seg = (self._seg_base + (lane - 1)).ravel()[keep]
-        ys = y.ravel()[keep]
-        counts = np.bincount(seg, minlength=B * nl)
-        starts = np.cumsum(counts) - counts
-        rank = np.arange(keep.size) - starts[seg]
-        nxt = np.arange(keep.size) + 1
-        wrap = rank == counts[seg] - 1
-        nxt[wrap] = starts[seg[wrap]]
-        glen = np.mod(ys[nxt] - ys, L)
-        glen[counts[seg] == 1] = L
-        n_col = collided.sum(axis=1)
-        cap = int(counts.max()) + int(n_col.max()) + 1
-        G = np.full((B, nl, cap), -np.inf)  # gap lengths per (env, lane), -inf = no gap
-        R = np.zeros((B, nl, cap))  # front bumper of the vehicle behind each gap
-        G2, R2 = G.reshape(B * nl, cap), R.reshape(B * nl, cap)  # views
-        G2[seg, rank], R2[seg, rank] = glen, ys
-        G2[counts == 0, 0] = L  # an empty lane is one gap of a whole lap
-        fill = np.maximum(counts, 1).reshape(B, nl)
-        cb, ci = np.nonzero(collided)  # env-major, vehicle order within an env
-        r_in_env = np.arange(cb.size) - (np.cumsum(n_col) - n_col)[cb]
-        for r in range(int(n_col.max())):  # rounds, not vehicles
-            sel = r_in_env == r
-            eb, ei = cb[sel], ci[sel]
-            k = np.arange(eb.size)
-            want = np.array([self._generators[b].integers(1, nl + 1) for b in eb]) - 1
-            Ge = G[eb]
-            in_lane = Ge[k, want].argmax(axis=1)
-            best = Ge.reshape(eb.size, -1).argmax(axis=1)
-            use_env = Ge[k, want, in_lane] < two_len
-            li = np.where(use_env, best // cap, want)
-            si = np.where(use_env, best % cap, in_lane)
-            half = 0.5 * G[eb, li, si]
-            pos = R[eb, li, si] + half
-            pos = np.where(pos >= L, pos - L, pos)
-            y[eb, ei], lane[eb, ei], v[eb, ei] = pos, li + 1, vbar[eb]
-            G[eb, li, si] = half
-            f = fill[eb, li]
-            G[eb, li, f], R[eb, li, f] = half, pos
-            fill[eb, li] += 1
+        nl = self.sim.n_lanes
+        cb = np.nonzero(collided)[0]  # env of every collider, env-major, vehicle order
+        gens = self._generators
+        want = np.array([gens[b].integers(1, nl + 1) for b in cb], dtype=np.int64) - 1
+        kernels.replace(
+            collided, y, v, lane, np.ascontiguousarray(vbar), want, nl,
+            self.sim.road_length_m, 2.0 * self.sim.vehicle_length_m,
+        )  # fmt: skip
 
-    def _observe(self, order: IntArray | None = None) -> Observation:
-        """States of all vehicles through the shared scene and spaces code."""
-        if order is None:
-            order = self._order(self.y, self.lane)
-        lane_s = self.lane.ravel()[order]
-        nb = find_neighbours(
-            self._env_of_row[order],
-            lane_s,
-            self.y.ravel()[order],
-            self.v.ravel()[order],
-            ring_length_m=self.sim.road_length_m,
-        )
-        d, m, lp, st = observe(nb.gap_m, nb.closing_mps, lane_s, self.spaces)
-        fidx = nb.index[:, Slot.FRONT]
-        front = np.where(fidx >= 0, order[fidx] % self.n_vehicles, -1)
-        sorted_ = {
-            "states": st,
-            "distance": d,
-            "motion": m,
-            "lane_position": lp,
-            "gap_m": nb.gap_m,
-            "closing_mps": nb.closing_mps,
-            "front": front,
-            "front_distance": d[:, Slot.FRONT],
+    def _observe(self) -> Observation:
+        """States of all vehicles: the ring scene and the spaces' classes, one kernel."""
+        sp, shape = self.spaces, (self.n_envs, self.n_vehicles)
+        slots = (*shape, N_SLOTS)
+        arrays: dict[str, Any] = {
+            "index": np.empty(slots, np.int64),
+            "gap_m": np.empty(slots),
+            "closing_mps": np.empty(slots),
+            "distance": np.empty(slots, np.int64),
+            "motion": np.empty(slots, np.int64),
+            "lane_position": np.empty(shape, np.int64),
+            "states": np.empty(shape, np.int64),
         }
-        return Observation((self.n_envs, self.n_vehicles), order, sorted_)
+        kernels.ring_scene(
+            self.y, self.v, self.lane, self.sim.n_lanes, self.sim.road_length_m,
+            POSITION_RESOLUTION_M, sp.sight_m, sp.far_m, sp.close_m, sp.stable_mps,
+            sp.lane_position, arrays["index"], arrays["gap_m"], arrays["closing_mps"],
+            arrays["distance"], arrays["motion"], arrays["lane_position"], arrays["states"],
+        )  # fmt: skip
+        return Observation(arrays)

@@ -1,0 +1,81 @@
+"""The compiled core (trafficval.sim.kernels) against its numpy definition, bit for bit.
+
+tests/numpy_core.py is the numpy version of the step parts (one global sort,
+scene.find_neighbours, spaces.observe); the kernels must give identical trajectories,
+scenes, collisions and re-placements, including ties and the seam of the ring.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from numpy_core import NumpyBatchedSim
+
+from trafficval.config import SimConfig, SpacesConfig
+from trafficval.policy import uniform_policy
+from trafficval.sim.core import BatchedSim, PolicyDriver
+from trafficval.sim.level0 import Level0Driver
+
+STEP_FIELDS = (
+    "states", "actions", "observed_actions", "accel_mps2", "reward", "collided", "blocked",
+    "clamped", "v_end_mps", "lane_end",
+)  # fmt: skip
+OBS_FIELDS = ("index", "gap_m", "closing_mps", "distance", "motion", "lane_position", "states")
+
+
+def assert_same(a: BatchedSim, b: BatchedSim, where: str) -> None:
+    for name in ("y", "v", "lane"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=where + name)
+    for name in OBS_FIELDS:
+        np.testing.assert_array_equal(
+            getattr(a.observation, name), getattr(b.observation, name), err_msg=where + name
+        )
+
+
+def pair(n_envs: int, sp: SpacesConfig, sim: SimConfig, seed: int) -> tuple[BatchedSim, ...]:
+    drivers = [Level0Driver(sp), PolicyDriver(uniform_policy(sp))]
+    asg = np.random.default_rng(seed).integers(0, 2, (n_envs, sim.n_vehicles))
+    kw = dict(drivers=drivers, assignment=asg, seed=seed, sim=sim, spaces=sp)
+    return BatchedSim(n_envs, **kw), NumpyBatchedSim(n_envs, **kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("lanes", "vehicles", "lane_position", "min_collisions"),
+    [(5, 125, True, 50), (3, 40, False, 10), (2, 7, True, 0)],
+)
+def test_trajectories_identical(
+    lanes: int, vehicles: int, lane_position: bool, min_collisions: int
+) -> None:
+    sp = SpacesConfig(n_lanes=lanes, lane_position=lane_position)
+    sim = dataclasses.replace(SimConfig(), n_lanes=lanes, n_vehicles=vehicles)
+    a, b = pair(4, sp, sim, seed=lanes)
+    assert_same(a, b, "reset: ")
+    collisions = 0
+    for t in range(60):
+        ra, rb = a.step(), b.step()
+        for name in STEP_FIELDS:
+            np.testing.assert_array_equal(getattr(ra, name), getattr(rb, name), err_msg=name)
+        assert_same(a, b, f"step {t}: ")
+        collisions += int(ra.collided.sum())
+    assert collisions >= min_collisions  # uniform drivers collide: re-placement exercised
+
+
+def test_ties_and_seam_identical() -> None:
+    """Equal positions (ties broken by row), a vehicle at 0 and one a hair below L."""
+    sp = SpacesConfig(n_lanes=3)
+    sim = dataclasses.replace(SimConfig(), n_lanes=3, n_vehicles=8)
+    L = sim.road_length_m
+    y = np.array([[0.0, 0.0, 10.0, 10.0, L - 1e-9, L - 3e-5, 300.0, 300.00004]])
+    v = np.array([[20.0, 21.0, 22.0, 23.0, 24.0, 23.0, 22.0, 21.0]])
+    lane = np.array([[1, 2, 1, 2, 3, 2, 2, 2]])
+    a, b = pair(1, sp, sim, seed=3)
+    a.set_state(y, v, lane)
+    b.set_state(y, v, lane)
+    assert_same(a, b, "tied scene: ")
+    assert (a.observation.index >= 0).sum() > 10
+    for _ in range(3):
+        a.step()
+        b.step()
+        assert_same(a, b, "after a step: ")
