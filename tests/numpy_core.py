@@ -15,7 +15,7 @@ import numpy as np
 
 from trafficval.scene import find_neighbours
 from trafficval.sim.core import BatchedSim, BoolArray, FloatArray, IntArray, Observation, advance
-from trafficval.spaces import Action, classify_action, observe
+from trafficval.spaces import Action, classify_action, observe, sample_acceleration
 
 
 class NumpyBatchedSim(BatchedSim):
@@ -23,7 +23,8 @@ class NumpyBatchedSim(BatchedSim):
         key = (self._seg_base + (lane - 1)) * (2.0 * self.sim.road_length_m) + y
         return np.argsort(key, axis=None, kind="stable")
 
-    def _move(self, act: IntArray, accel: FloatArray) -> tuple[Any, ...]:
+    def _motion(self, act: IntArray) -> tuple[Any, ...]:
+        accel = sample_acceleration(act, self._brng, self.spaces)  # type: ignore[arg-type]
         cfg = self.sim
         L, dt, nl = cfg.road_length_m, cfg.step_s, cfg.n_lanes
         y0, v0, lane0 = self.y, self.v, self.lane
@@ -35,7 +36,8 @@ class NumpyBatchedSim(BatchedSim):
         y1 = y0 + disp
         y1 = np.where(y1 >= L, y1 - L, y1)
         observed = classify_action((v1 - v0) / dt, lane1 - lane0, self.spaces)
-        return lane1, blocked, disp, v1, clamped, y1, observed
+        collided = self._collisions(y1, disp, lane1)
+        return accel, lane1, blocked, disp, v1, clamped, y1, observed, collided
 
     def _collisions(self, y1: FloatArray, disp: FloatArray, lane1: IntArray) -> BoolArray:
         order = self._order(y1, lane1)

@@ -121,9 +121,9 @@ BAD_CASES = {
     "non-numeric-whitespace": (
         lambda p, raw: write_text(
             p / "w.txt",
-            write_whitespace(raw, p / "w0.txt").read_text().replace(
-                repr(float(raw.v_Vel.iloc[2])), "fast", 1
-            ),
+            write_whitespace(raw, p / "w0.txt")
+            .read_text()
+            .replace(repr(float(raw.v_Vel.iloc[2])), "fast", 1),
         ),
         "non-numeric value 'fast' in column v_Vel (line 3)",
     ),

@@ -151,9 +151,10 @@ def sample_acceleration(
     """
     act = np.asarray(actions, dtype=np.int64)
     n = act.shape
-    normal = rng.standard_normal(n)
+    normals = rng.standard_normal((*n, 2))  # one call: (maintain, hard) per vehicle
     uniform = rng.uniform(config.accel_low_mps2, config.accel_high_mps2, n)
-    hard = config.hard_base_mps2 + np.abs(rng.standard_normal(n)) * config.hard_sd_mps2
+    normal = normals[..., 0]
+    hard = config.hard_base_mps2 + np.abs(normals[..., 1]) * config.hard_sd_mps2
     out = np.zeros(n, dtype=np.float64)
     out = np.where(act == Action.MAINTAIN, normal * config.maintain_sd_mps2, out)
     out = np.where(act == Action.ACCELERATE, uniform, out)

@@ -36,7 +36,6 @@ import pandas as pd
 
 from trafficval.artifacts import write_text_atomic
 from trafficval.config import SpacesConfig
-from trafficval.scene import find_neighbours
 from trafficval.spaces import N_ACTIONS, StateSpace
 
 if TYPE_CHECKING:
@@ -223,33 +222,21 @@ class TopStateTracker:
 class NeighbourCounter:
     """How many of the learners' visible neighbour slots hold another learner.
 
-    Uses the same :func:`~trafficval.scene.find_neighbours` as the simulator's scene,
-    looked up for the learner rows only; "visible" = a neighbour within the sight
-    range (beyond it a slot reads as absent, so it does not influence the state).
+    Reads the simulator's current scene (the same neighbours the states are built
+    from); "visible" = a neighbour within the sight range (beyond it a slot reads as
+    absent, so it does not influence the state). Learners are columns ``0..L-1``.
     """
 
     def __init__(self, sim: BatchedSim, n_learners: int) -> None:
-        B, N = sim.n_envs, sim.n_vehicles
-        self._group = np.repeat(np.arange(B, dtype=np.int64), N)
-        learner = np.zeros((B, N), dtype=bool)
-        learner[:, :n_learners] = True
-        self._learner = learner.ravel()
-        self._rows = np.flatnonzero(self._learner)
+        self._n = int(n_learners)
         self._sight = sim.spaces.sight_m
 
     def count(self, sim: BatchedSim) -> tuple[int, int]:
         """``(learner-occupied, occupied)`` visible neighbour slots of all learners now."""
-        nb = find_neighbours(
-            self._group,
-            sim.lane.ravel(),
-            sim.y.ravel(),
-            sim.v.ravel(),
-            ring_length_m=sim.sim.road_length_m,
-            query=self._learner,
-        )
-        idx = nb.index[self._rows]
-        visible = (idx >= 0) & (nb.gap_m[self._rows] <= self._sight)
-        other = visible & self._learner[np.maximum(idx, 0)]
+        obs = sim.observation
+        idx = obs.index[:, : self._n]
+        visible = (idx >= 0) & (obs.gap_m[:, : self._n] <= self._sight)
+        other = visible & (idx < self._n)
         return int(other.sum()), int(visible.sum())
 
 

@@ -100,6 +100,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from trafficval.rl.kernels import observe_step, sample_actions
+
 __all__ = ["JaakkolaConfig", "JaakkolaLearner"]
 
 FloatArray = NDArray[np.float64]
@@ -280,7 +282,6 @@ class JaakkolaLearner:
         # Column A of the (S, A+1) tables is the state value / state trace / K(s).
         self._val = np.zeros((S, A1))  # q̂ (pairs) and v̂ (state), see module docstring
         self._bh = np.zeros((S, A1, B))  # b = β/G, per pair/state and trace
-        self._bh2 = self._bh.reshape(S, A1 * B)  # 2-D view: faster fancy gather/scatter
         self._k = np.zeros((S, A1), dtype=np.int64)
         if legal is None:
             self._legal = np.ones((S, A), dtype=bool)
@@ -305,8 +306,6 @@ class JaakkolaLearner:
         self._dirty = False
         self._eps = float(self.config.epsilon)
         self._tol = float(self.config.tie_tolerance)
-        self._bidx = np.arange(B, dtype=np.intp)
-        self._bidx2 = np.concatenate((self._bidx, self._bidx))
 
     # ------------------------------------------------------------------ acting
     def act(self, states: ArrayLike, rng: np.random.Generator) -> IntArray:
@@ -331,15 +330,13 @@ class JaakkolaLearner:
             )
         if s.size == 0:
             return np.zeros(0, dtype=np.int64)
-        if s.min() < 0 or s.max() >= self.n_states:
+        u = rng.random(s.size)
+        out = np.empty(s.size, dtype=np.int64)
+        if sample_actions(self._pi, np.ascontiguousarray(s, dtype=np.int64), u, out) >= 0:
             raise ValueError(
                 f"states must be in [0, {self.n_states}), got values in [{s.min()}, {s.max()}]"
             )
-        cdf = np.cumsum(self._pi[s], axis=1)
-        tot = cdf[:, -1]
-        u = rng.random(s.size) * tot
-        np.minimum(u, np.nextafter(tot, 0.0), out=u)  # u < total: trailing zeros unreachable
-        return (cdf[:, :-1] <= u[:, None]).sum(axis=1, dtype=np.int64)
+        return out
 
     # ---------------------------------------------------------------- learning
     def _gamma(self, t: int) -> float:
@@ -382,7 +379,6 @@ class JaakkolaLearner:
         Cost O(U·(A+1)·B) for U distinct states in ``states``, independent of |S|.
         """
         B, A, S = self.n_traces, self.n_actions, self.n_states
-        A1 = A + 1
         s = np.asarray(states)
         a = np.asarray(actions)
         r = np.asarray(rewards, dtype=np.float64)
@@ -399,80 +395,23 @@ class JaakkolaLearner:
         if a.min() < 0 or a.max() >= A:
             raise ValueError(f"actions must be in [0, {A}), got values in [{a.min()}, {a.max()}]")
 
-        # distinct visited states (sorted) and each trace's index among them
-        if B == 1:
-            us = s.astype(np.intp)
-            inv = np.zeros(1, dtype=np.intp)
-        else:
-            order = np.argsort(s, kind="stable")
-            ss = s[order]
-            new = np.empty(B, dtype=bool)
-            new[0] = True
-            np.not_equal(ss[1:], ss[:-1], out=new[1:])
-            us = ss[new].astype(np.intp, copy=False)
-            inv = np.empty(B, dtype=np.intp)
-            inv[order] = np.cumsum(new) - 1
-        if us[0] < 0 or us[-1] >= S:
+        if s.min() < 0 or s.max() >= S:
             raise ValueError(f"states must be in [0, {S}), got values in [{s.min()}, {s.max()}]")
-        n = us.shape[0]
 
-        # 1. average reward
+        # 1. average reward (shared), then steps 2-5 and the store back in one kernel
         t = self._t + 1
         gamma = self._gamma(t)
         self._rsum += rsum
         self._nr += B
-        R = self._rsum / self._nr
-        delta = r - R
-
-        # 2. counts; c_b(x) = χ_b(x)/K(x) as a flat (n·(A+1)·B) array, Σ_b c_b(x) per x
-        base = inv * A1
-        idx2 = np.concatenate((base + a, base + A))  # flat (n, A+1) index of the 2B visits
-        kblk = self._k[us]
-        kflat = kblk.reshape(-1)
-        kflat += np.bincount(idx2, minlength=n * A1)
-        cval = 1.0 / kflat[idx2]
-        csum = np.bincount(idx2, weights=cval, minlength=n * A1).reshape(n, A1)
-        c = np.zeros(n * A1 * B)
-        c[idx2 * B + self._bidx2] = cval
-        c = c.reshape(n, A1, B)
-
-        # materialise the touched states' pairs and state values to t − 1
-        ep = self._ep[us]
-        Pu = self._P[ep]
-        Z = self._M[ep]
-        Z += Pu[:, None] * self._W[None, :]
-        bh = self._bh2[us].reshape(n, A1, B)
-        q = self._val[us]
-        q += np.matmul(bh, Z[:, :, None])[:, :, 0]  # Q(t−1), V(t−1)
-        bh *= (Pu * self._G)[:, None, None]  # β(t−1)
-
-        # 3. traces: β ← (1 − c)·γ·β + c
-        bh *= gamma
-        bh += c * (1.0 - bh)
-        # 4. values: Q ← (1 − Σ_b c_b)·Q + Σ_b β_b·δ_b
-        q *= 1.0 - csum
-        q += bh @ delta
-
-        # 5. policy at the distinct visited states, from Q(s,·) at step t
-        legal = self._legal[us]
-        qa = np.where(legal, q[:, :A], -np.inf)
-        mx = qa.max(axis=1)
-        ties = legal & (qa >= (mx - self._tol * np.maximum(1.0, np.abs(mx)))[:, None])
-        greedy = ties / ties.sum(axis=1, keepdims=True)
-        eps = self._eps
-        self._pi[us] = (1.0 - eps) * self._pi[us] + eps * greedy
-
-        # store back in the scaled form of the current epoch
+        delta = r - self._rsum / self._nr
+        observe_step(
+            np.ascontiguousarray(s, dtype=np.int64),
+            np.ascontiguousarray(a, dtype=np.int64),
+            delta, gamma, self._G, self._W, self._e, self._eps, self._tol,
+            self._val, self._bh, self._k, self._pi, self._legal, self._ep, self._P, self._M,
+        )  # fmt: skip
         G1 = self._G * gamma
-        W1 = self._W + G1 * delta
-        bh *= 1.0 / G1
-        q -= bh @ W1
-        self._bh2[us] = bh.reshape(n, A1 * B)
-        self._val[us] = q
-        self._k[us] = kblk
-        self._ep[us] = self._e
         self._G = G1
-        self._W = W1
         self._t = t
         self._dirty = True
         if G1 < self.rebase_threshold:

@@ -63,7 +63,7 @@ from trafficval.scene import POSITION_RESOLUTION_M
 from trafficval.sim import kernels
 from trafficval.sim.level0 import Level0Driver
 from trafficval.sim.reward import RewardTerms, reward_terms
-from trafficval.spaces import N_SLOTS, Action, Slot, StateSpace, sample_acceleration
+from trafficval.spaces import N_SLOTS, Action, Slot, StateSpace
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
@@ -146,7 +146,13 @@ class BatchedGenerator:
         return out
 
     def uniform(self, low: Any = 0.0, high: Any = 1.0, size: Any = None) -> FloatArray:
-        return self._rows(lambda g, s: g.uniform(low, high, s), size)
+        if np.ndim(low) or np.ndim(high):
+            return self._rows(lambda g, s: g.uniform(low, high, s), size)
+        # Generator.uniform is low + (high - low) * (the draw of random()): same values
+        out = self.random(size)
+        out *= float(high) - float(low)
+        out += float(low)
+        return out
 
 
 class PolicyDriver:
@@ -513,10 +519,8 @@ class BatchedSim:
         """
         obs0 = self.observation
         act = self.choose(actions, external)
-        accel = sample_acceleration(act, self._brng, self.spaces)  # type: ignore[arg-type]
         y0, v0, lane0 = self.y, self.v, self.lane
-        lane1, blocked, disp, v1, clamped, y1, observed = self._move(act, accel)
-        collided = self._collisions(y1, disp, lane1)
+        accel, lane1, blocked, _disp, v1, clamped, y1, observed, collided = self._motion(act)
         vbar = v1.mean(axis=1, keepdims=True)
         y_new, v_new, lane_new = y1, v1, lane1
         if collided.any():
@@ -549,40 +553,39 @@ class BatchedSim:
     # ------------------------------------------------------------------ internals
     # One compiled kernel per part (trafficval.sim.kernels); tests/numpy_core.py holds
     # the numpy definitions they are checked against, bit for bit.
-    def _move(self, act: IntArray, accel: FloatArray) -> tuple[Any, ...]:
-        """Lane targets, clamped kinematics and the data-classified action of the step."""
+    def _motion(self, act: IntArray) -> tuple[Any, ...]:
+        """Accelerations, lanes, kinematics, the data-classified action and the collisions.
+
+        The random draws are those of :func:`~trafficval.spaces.sample_acceleration`
+        (made here, in the same calls, so the streams are the same), turned into
+        accelerations by the kernel. Collisions: two vehicles in the same end lane that
+        overlap (front-bumper distance below a vehicle length, across the seam too) or
+        passed through each other (their order by start position, in the end frame
+        ``y_end - displacement``, differs from their order at the end).
+        """
         cfg, sp = self.sim, self.spaces
         shape = act.shape
+        normals = self._brng.standard_normal((*shape, 2))
+        uniform = self._brng.random(shape)
+        params = np.array(
+            [sp.maintain_sd_mps2, sp.accel_low_mps2, sp.accel_high_mps2, sp.hard_base_mps2,
+             sp.hard_sd_mps2]
+        )  # fmt: skip
+        accel = np.empty(shape)
         lane1 = np.empty(shape, np.int64)
         blocked = np.empty(shape, np.bool_)
         disp, v1, y1 = np.empty(shape), np.empty(shape), np.empty(shape)
         clamped = np.empty(shape, np.bool_)
         observed = np.empty(shape, np.int64)
-        kernels.move(
-            np.ascontiguousarray(act, dtype=np.int64),
-            np.ascontiguousarray(accel, dtype=np.float64),
+        collided = np.empty(shape, np.bool_)
+        kernels.motion(
+            np.ascontiguousarray(act, dtype=np.int64), normals, uniform, params,
             self.y, self.v, self.lane, cfg.n_lanes, cfg.road_length_m, cfg.step_s,
             cfg.v_min_mps, cfg.v_max_mps, sp.maintain_mps2, sp.hard_mps2,
-            lane1, blocked, disp, v1, clamped, y1, observed,
+            cfg.vehicle_length_m, accel, lane1, blocked, disp, v1, clamped, y1, observed,
+            collided,
         )  # fmt: skip
-        return lane1, blocked, disp, v1, clamped, y1, observed
-
-    def _collisions(self, y1: FloatArray, disp: FloatArray, lane1: IntArray) -> BoolArray:
-        """Vehicles that overlap at the end of the step or passed through another one.
-
-        Per (env, end lane) the vehicles by end position are doubled with a copy one
-        lap ahead, so pairs across the seam are adjacent too. With ``w`` the start
-        position in the end frame (``y_end - displacement``), a vehicle passed through
-        another iff some vehicle before it in the sequence has a larger ``w`` or some
-        vehicle after it a smaller one (prefix max / suffix min), and it overlaps its
-        nearest end neighbour iff that one is closer than a vehicle length.
-        """
-        out = np.empty(y1.shape, np.bool_)
-        kernels.collisions(
-            y1, disp, lane1, self.sim.n_lanes, self.sim.road_length_m,
-            self.sim.vehicle_length_m, out,
-        )  # fmt: skip
-        return out
+        return accel, lane1, blocked, disp, v1, clamped, y1, observed, collided
 
     def _replace(
         self,

@@ -81,7 +81,7 @@ def _sort_by_position(rows: np.ndarray, pos: np.ndarray) -> np.ndarray:
     return rows[np.argsort(keys, kind="mergesort")]
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, parallel=True)
 def ring_scene(
     y: np.ndarray,
     v: np.ndarray,
@@ -109,7 +109,7 @@ def ring_scene(
     (B, N, 5), ``lane_pos`` and ``state`` (B, N).
     """
     B, N = y.shape
-    for b in range(B):
+    for b in nb.prange(B):
         yq = np.empty(N)
         tick = np.empty(N, np.int64)
         for i in range(N):
@@ -129,6 +129,7 @@ def ring_scene(
             if k == 0:
                 continue
             srt = _sort_by_position(rows[lo:hi], yq)
+            rows[lo:hi] = srt
             base = 3 * lo
             for copy in range(3):
                 shift = (copy - 1) * ring_m
@@ -155,22 +156,31 @@ def ring_scene(
                     ct[q + 1], cr[q + 1], cc[q + 1], cy[q + 1] = ct[q], cr[q], cc[q], cy[q]
                     q -= 1
                 ct[q + 1], cr[q + 1], cc[q + 1], cy[q + 1] = t0, r0, c0, y0
+        # first candidate with tick > the vehicle's own, in the lanes left, same, right:
+        # vehicles of a lane in position order, one pointer per target lane (a merge)
+        ub = np.full((N, 3), -1, np.int64)
+        for ln in range(1, n_lanes + 1):
+            for d in range(3):
+                tl = ln + d - 1
+                if tl < 1 or tl > n_lanes or starts[tl + 1] == starts[tl]:
+                    continue
+                p = 3 * starts[tl]
+                end = 3 * starts[tl + 1]
+                for j in range(starts[ln], starts[ln + 1]):
+                    r = rows[j]
+                    tq = tick[r]
+                    while p < end and ct[p] <= tq:
+                        p += 1
+                    ub[r, d] = p
         for i in range(N):
             li = lane[b, i]
-            tq = tick[i]
             st = 0
             for s in range(5):
                 tl = li + _OFFSETS[s]
                 found = -1
-                if 1 <= tl <= n_lanes and starts[tl + 1] > starts[tl]:
+                a = ub[i, _OFFSETS[s] + 1]
+                if a >= 0:
                     lo, hi = 3 * starts[tl], 3 * starts[tl + 1]
-                    a, z = lo, hi  # first candidate with tick > tq
-                    while a < z:
-                        m = (a + z) >> 1
-                        if ct[m] > tq:
-                            z = m
-                        else:
-                            a = m + 1
                     p = a if _AHEAD[s] else a - 1
                     if lo <= p < hi and cr[p] != i:
                         found = p
@@ -215,10 +225,12 @@ def ring_scene(
             state[b, i] = st
 
 
-@nb.njit(cache=True, nogil=True)
-def move(
+@nb.njit(cache=True, nogil=True, parallel=True)
+def motion(
     act: np.ndarray,
-    accel: np.ndarray,
+    normals: np.ndarray,
+    uniform: np.ndarray,
+    accel_params: np.ndarray,
     y0: np.ndarray,
     v0: np.ndarray,
     lane0: np.ndarray,
@@ -229,6 +241,8 @@ def move(
     v_max: float,
     maintain_mps2: float,
     hard_mps2: float,
+    length_m: float,
+    accel: np.ndarray,
     lane1: np.ndarray,
     blocked: np.ndarray,
     disp: np.ndarray,
@@ -236,12 +250,41 @@ def move(
     clamped: np.ndarray,
     y1: np.ndarray,
     observed: np.ndarray,
+    collided: np.ndarray,
 ) -> None:
-    """Lane targets, clamped kinematics (``core.advance``) and the observed action."""
+    """The motion of one step: acceleration, lanes, kinematics, observed action, collisions.
+
+    ``normals`` (B, N, 2) and ``uniform`` (B, N) are the draws of
+    :func:`trafficval.spaces.sample_acceleration` (``accel_params``: maintain sd, soft
+    low, soft high, hard base, hard sd), turned into the same accelerations; the
+    kinematics are :func:`trafficval.sim.core.advance` over one step, the observed
+    action :func:`trafficval.spaces.classify_action`, then :func:`_collide_env`.
+    """
     B, N = act.shape
-    for b in range(B):
+    sd_m, low, high, hard_base, hard_sd = (
+        accel_params[0],
+        accel_params[1],
+        accel_params[2],
+        accel_params[3],
+        accel_params[4],
+    )
+    span = high - low
+    for b in nb.prange(B):
         for i in range(N):
             a_id = act[b, i]
+            if a_id == _MAINTAIN:
+                acc = normals[b, i, 0] * sd_m
+            elif a_id == _ACC:
+                acc = uniform[b, i] * span + low
+            elif a_id == _DEC:
+                acc = -(uniform[b, i] * span + low)
+            elif a_id == _HACC:
+                acc = hard_base + abs(normals[b, i, 1]) * hard_sd
+            elif a_id == _HDEC:
+                acc = -(hard_base + abs(normals[b, i, 1]) * hard_sd)
+            else:
+                acc = 0.0
+            accel[b, i] = acc
             ln = lane0[b, i]
             target = ln + (1 if a_id == _RIGHT else 0) - (1 if a_id == _LEFT else 0)
             blk = target < 1 or target > n_lanes
@@ -249,7 +292,6 @@ def move(
             lane1[b, i] = l1
             blocked[b, i] = blk
             v = v0[b, i]
-            acc = accel[b, i]
             bound = v_max if acc > 0 else v_min
             t_hit = (bound - v) / acc if acc != 0 else np.inf
             t_free = min(max(t_hit, 0.0), dt)
@@ -275,10 +317,12 @@ def move(
                 elif mag >= maintain_mps2:
                     obs = _ACC if a_obs > 0 else (_DEC if a_obs < 0 else _MAINTAIN)
             observed[b, i] = obs
+        _collide_env(b, y1, disp, lane1, n_lanes, ring_m, length_m, collided)
 
 
 @nb.njit(cache=True, nogil=True)
-def collisions(
+def _collide_env(
+    b: int,
     y1: np.ndarray,
     disp: np.ndarray,
     lane1: np.ndarray,
@@ -287,54 +331,53 @@ def collisions(
     length_m: float,
     out: np.ndarray,
 ) -> None:
-    """Vehicles that overlap at the end of the step or passed through another (``out``).
+    """Vehicles of env ``b`` that overlap at the end of the step or passed through another.
 
     Per (env, end lane): the rows by end position, doubled with a copy one lap ahead;
     overlapping neighbours (closer than a vehicle length) and inversions of the start
     positions in the end frame (prefix max / suffix min) are hits.
     """
-    B, N = y1.shape
-    for b in range(B):
-        rows, starts = _lane_rows(lane1[b], n_lanes)
-        for i in range(N):
-            out[b, i] = False
-        for ln in range(1, n_lanes + 1):
-            lo, hi = starts[ln], starts[ln + 1]
-            k = hi - lo
-            if k == 0:
-                continue
-            srt = _sort_by_position(rows[lo:hi], y1[b])
-            n2 = 2 * k
-            Y = np.empty(n2)
-            W = np.empty(n2)
-            V = np.empty(n2, np.int64)
-            for j in range(k):
-                r = srt[j]
-                Y[j] = y1[b, r]
-                W[j] = y1[b, r] - disp[b, r]
-                Y[j + k] = Y[j] + ring_m
-                W[j + k] = W[j] + ring_m
-                V[j] = r
-                V[j + k] = r
-            hit = np.zeros(n2, np.bool_)
-            run_max = W[0]
-            for p in range(n2 - 1):
-                if Y[p + 1] - Y[p] < length_m:
-                    hit[p] = True
-                    hit[p + 1] = True
-                if W[p] > run_max:
-                    run_max = W[p]
-                if run_max > W[p + 1]:
-                    hit[p + 1] = True
-            run_min = W[n2 - 1]
-            for p in range(n2 - 2, -1, -1):
-                if W[p + 1] < run_min:
-                    run_min = W[p + 1]
-                if run_min < W[p]:
-                    hit[p] = True
-            for p in range(n2):
-                if hit[p]:
-                    out[b, V[p]] = True
+    N = y1.shape[1]
+    rows, starts = _lane_rows(lane1[b], n_lanes)
+    for i in range(N):
+        out[b, i] = False
+    for ln in range(1, n_lanes + 1):
+        lo, hi = starts[ln], starts[ln + 1]
+        k = hi - lo
+        if k == 0:
+            continue
+        srt = _sort_by_position(rows[lo:hi], y1[b])
+        n2 = 2 * k
+        Y = np.empty(n2)
+        W = np.empty(n2)
+        V = np.empty(n2, np.int64)
+        for j in range(k):
+            r = srt[j]
+            Y[j] = y1[b, r]
+            W[j] = y1[b, r] - disp[b, r]
+            Y[j + k] = Y[j] + ring_m
+            W[j + k] = W[j] + ring_m
+            V[j] = r
+            V[j + k] = r
+        hit = np.zeros(n2, np.bool_)
+        run_max = W[0]
+        for p in range(n2 - 1):
+            if Y[p + 1] - Y[p] < length_m:
+                hit[p] = True
+                hit[p + 1] = True
+            if W[p] > run_max:
+                run_max = W[p]
+            if run_max > W[p + 1]:
+                hit[p + 1] = True
+        run_min = W[n2 - 1]
+        for p in range(n2 - 2, -1, -1):
+            if W[p + 1] < run_min:
+                run_min = W[p + 1]
+            if run_min < W[p]:
+                hit[p] = True
+        for p in range(n2):
+            if hit[p]:
+                out[b, V[p]] = True
 
 
 @nb.njit(cache=True, nogil=True)

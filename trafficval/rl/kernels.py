@@ -1,0 +1,154 @@
+"""Compiled step of the lazy Jaakkola learner (:meth:`JaakkolaLearner.observe`).
+
+One global step touches U <= B distinct states, each with A+1 entries (the pairs and the
+state value) of B traces: O(U·(A+1)·B) arithmetic that numpy spread over ~40 calls and
+several temporaries of that size per step. This kernel does it in one pass per touched
+state, with the same formulas in the same order as the module docstring of
+:mod:`trafficval.rl.jaakkola` (steps 2-5 and the store back in the scaled form of the
+current epoch); the results agree with the literal dense update to rounding
+(``tests/test_jaakkola.py``).
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc", "nsz", "arcp", "contract"})
+def observe_step(
+    s: np.ndarray,
+    a: np.ndarray,
+    delta: np.ndarray,
+    gamma: float,
+    G: float,
+    W: np.ndarray,
+    epoch: int,
+    eps: float,
+    tol: float,
+    val: np.ndarray,
+    bh: np.ndarray,
+    k: np.ndarray,
+    pi: np.ndarray,
+    legal: np.ndarray,
+    ep: np.ndarray,
+    P: np.ndarray,
+    M: np.ndarray,
+) -> None:
+    """One global step for B traces, in place on the learner's tables.
+
+    ``s``, ``a``, ``delta``: per trace state, action and r_b - R. ``G``, ``W``: the
+    current epoch's Π γ and Σ G·δ_b *before* this step; ``val`` (S, A+1) q̂ and v̂,
+    ``bh`` (S, A+1, B) scaled traces, ``k`` (S, A+1) counts, ``pi`` (S, A), ``legal``
+    (S, A), ``ep`` (S,) epoch of the last touch, ``P``/``M`` the epoch transfer factors.
+    """
+    B = s.shape[0]
+    A = pi.shape[1]
+    A1 = A + 1
+    order = np.argsort(s, kind="mergesort")
+    G1 = G * gamma
+    inv_G1 = 1.0 / G1
+    W1 = np.empty(B)
+    for b in range(B):
+        W1[b] = W[b] + G1 * delta[b]
+    # step 2: counts, all traces first (c = χ/K uses the count after this step)
+    for b in range(B):
+        k[s[b], a[b]] += 1
+        k[s[b], A] += 1
+    # the distinct states: group g holds the traces order[first[g]:first[g + 1]]
+    first = np.empty(B + 1, np.int64)
+    n_groups = 0
+    for j in range(B):
+        if j == 0 or s[order[j]] != s[order[j - 1]]:
+            first[n_groups] = j
+            n_groups += 1
+    first[n_groups] = B
+    # the states are independent from here on (their own rows of every table)
+    for grp in nb.prange(n_groups):
+        j0, j_end = first[grp], first[grp + 1]
+        st = s[order[j0]]
+        Z = np.empty(B)
+        q = np.empty(A1)
+        e0 = ep[st]
+        Pu = P[e0]
+        keep = Pu * G * gamma  # β(t) = keep·b of a trace that does not visit (s, x) now
+        for b in range(B):
+            Z[b] = M[e0, b] + Pu * W[b]
+        for x in range(A1):
+            # every trace as if it did not visit: three dot products with the stored b,
+            # which becomes b·Pu (= β(t)/G1, the current epoch's scaled form)
+            d_z = 0.0
+            d_delta = 0.0
+            d_w = 0.0
+            row = bh[st, x]
+            for b in range(B):
+                old = row[b]
+                d_z += old * Z[b]
+                d_delta += old * delta[b]
+                d_w += old * W1[b]
+                row[b] = old * Pu
+            sd = keep * d_delta
+            sw = Pu * d_w
+            cs = 0.0
+            # the visiting traces: β ← (1 − c)·γ·β + c with c = 1/K (step 3)
+            for jj in range(j0, j_end):
+                b = order[jj]
+                if x != A and x != a[b]:
+                    continue
+                cv = 1.0 / k[st, x]
+                cs += cv
+                beta0 = row[b] * G * gamma
+                dbeta = cv * (1.0 - beta0)
+                sd += dbeta * delta[b]
+                sw += dbeta * inv_G1 * W1[b]
+                row[b] = (beta0 + dbeta) * inv_G1
+            qx = (val[st, x] + d_z) * (1.0 - cs) + sd  # step 4, from Q(t-1)
+            q[x] = qx
+            val[st, x] = qx - sw  # stored as q̂ of the current epoch
+        # step 5: π moves ε toward the greedy policy in Q(s,·)
+        mx = -np.inf
+        for x in range(A):
+            if legal[st, x] and q[x] > mx:
+                mx = q[x]
+        thr = mx - tol * max(1.0, abs(mx))
+        n_ties = 0
+        for x in range(A):
+            if legal[st, x] and q[x] >= thr:
+                n_ties += 1
+        for x in range(A):
+            greedy = 1.0 / n_ties if (legal[st, x] and q[x] >= thr) else 0.0
+            pi[st, x] = (1.0 - eps) * pi[st, x] + eps * greedy
+        ep[st] = epoch
+    for b in range(B):
+        W[b] = W1[b]
+
+
+@nb.njit(cache=True, nogil=True)
+def sample_actions(pi: np.ndarray, s: np.ndarray, u: np.ndarray, out: np.ndarray) -> int:
+    """a_i ~ π(·|s_i) by inverse CDF with the uniform ``u_i`` (:meth:`JaakkolaLearner.act`).
+
+    The running sum is numpy's cumsum (left to right); ``u·total`` is capped just below
+    the total, so trailing zero-probability actions are unreachable. Returns -1, or the
+    index of the first state outside the table (nothing is drawn then).
+    """
+    n_states, A = pi.shape
+    for i in range(s.shape[0]):
+        if s[i] < 0 or s[i] >= n_states:
+            return i
+    for i in range(s.shape[0]):
+        st = s[i]
+        tot = 0.0
+        for x in range(A):
+            tot += pi[st, x]
+        x_u = u[i] * tot
+        cap = np.nextafter(tot, 0.0)
+        if x_u > cap:
+            x_u = cap
+        c = 0.0
+        n = 0
+        for x in range(A - 1):
+            c += pi[st, x]
+            if c <= x_u:
+                n += 1
+        out[i] = n
+    return -1
