@@ -15,6 +15,7 @@ import numpy as np
 
 from trafficval.scene import find_neighbours
 from trafficval.sim.core import BatchedSim, BoolArray, FloatArray, IntArray, Observation, advance
+from trafficval.sim.reward import RewardTerms, reward_terms
 from trafficval.spaces import Action, classify_action, observe, sample_acceleration
 
 
@@ -94,11 +95,16 @@ class NumpyBatchedSim(BatchedSim):
         fill = np.maximum(counts, 1).reshape(B, nl)
         cb, ci = np.nonzero(collided)
         r_in_env = np.arange(cb.size) - (np.cumsum(n_col) - n_col)[cb]
+        drawn = {
+            b: self._generators[b].integers(1, nl + 1, size=n)
+            for b, n in enumerate(n_col.tolist())
+            if n
+        }
         for r in range(int(n_col.max())):
             sel = r_in_env == r
             eb, ei = cb[sel], ci[sel]
             k = np.arange(eb.size)
-            want = np.array([self._generators[b].integers(1, nl + 1) for b in eb]) - 1
+            want = np.array([drawn[b][r] for b in eb]) - 1
             Ge = G[eb]
             in_lane = Ge[k, want].argmax(axis=1)
             best = Ge.reshape(eb.size, -1).argmax(axis=1)
@@ -113,6 +119,12 @@ class NumpyBatchedSim(BatchedSim):
             f = fill[eb, li]
             G[eb, li, f], R[eb, li, f] = half, pos
             fill[eb, li] += 1
+
+    def _reward(
+        self, collided: BoolArray, v1: FloatArray, vbar: FloatArray, act: IntArray
+    ) -> RewardTerms:
+        front = self.observation.front_distance
+        return reward_terms(collided, v1, vbar[:, None], front, act, self.reward_config)
 
     def _observe(self) -> Observation:
         order = self._order(self.y, self.lane)

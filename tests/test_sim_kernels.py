@@ -79,3 +79,24 @@ def test_ties_and_seam_identical() -> None:
         a.step()
         b.step()
         assert_same(a, b, "after a step: ")
+
+
+def test_policy_driver_is_the_inverse_cdf_of_its_table() -> None:
+    """The compiled sampler counts cdf[s, j] <= u like the numpy formula, ties included."""
+    sp = SpacesConfig()
+    rng = np.random.default_rng(8)
+    probs = rng.dirichlet(np.ones(7) * 0.3, size=9**5 * 3)
+    probs[:5] = np.eye(7)[:5]  # one-hot rows: u never lands past their single action
+    from trafficval.policy import Policy
+
+    driver = PolicyDriver(Policy(level=1, probs=probs, visits=np.ones(len(probs)), spaces=sp))
+    states = rng.integers(0, len(probs), (6, 125))
+    states[0, :5] = np.arange(5)
+    got = driver.act(states, np.random.default_rng(3))
+    u = np.random.default_rng(3).random(states.shape)
+    cdf = np.cumsum(probs, axis=1)
+    cdf /= cdf[:, -1:]
+    np.testing.assert_array_equal(got, (cdf[states][..., :-1] <= u[..., None]).sum(axis=-1))
+    np.testing.assert_array_equal(got[0, :5], np.arange(5))
+    with pytest.raises(IndexError):
+        driver.act(np.array([len(probs)]), np.random.default_rng(0))

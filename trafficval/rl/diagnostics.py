@@ -137,16 +137,18 @@ class TopStateTracker:
         self._pending: list[tuple[IntArray, IntArray, FloatArray]] = []
 
     def record(
-        self, states: IntArray, counts: IntArray, policy: FloatArray, visits: IntArray
+        self, states: IntArray, counts: IntArray, visits: IntArray, entropy: FloatArray
     ) -> None:
-        """After a global step: the distinct visited ``states`` and their visits in it."""
-        k = visits[states]
-        sel = k - counts < self.cap_visits
-        if sel.all():
-            us = states
-        else:
-            us, k = states[sel], k[sel]
-        self._pending.append((us, k.astype(np.int64), entropy_rows(policy[us])))
+        """After a global step: its distinct visited ``states``, their ``counts`` in it,
+        K(s) after it and the ``entropy`` of π(·|s) after the update (copied)."""
+        sel = visits - counts < self.cap_visits
+        self._pending.append(
+            (
+                np.array(states[sel], dtype=np.int64),
+                np.array(visits[sel], dtype=np.int64),
+                np.array(entropy[sel], dtype=np.float64),
+            )
+        )
 
     def end_episode(self, policy: FloatArray, visits: IntArray) -> None:
         """Log the most visited states (and consolidate the per-step log)."""

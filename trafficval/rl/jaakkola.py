@@ -306,6 +306,12 @@ class JaakkolaLearner:
         self._dirty = False
         self._eps = float(self.config.epsilon)
         self._tol = float(self.config.tie_tolerance)
+        self._avg_sum = np.zeros((0, A))  # (S, A) once averaging starts
+        self._avg_n = np.zeros(0, dtype=np.int64)
+        self._last_s = np.zeros(B, dtype=np.int64)
+        self._last_c = np.zeros(B, dtype=np.int64)
+        self._last_h = np.zeros(B)
+        self._n_last = 0
 
     # ------------------------------------------------------------------ acting
     def act(self, states: ArrayLike, rng: np.random.Generator) -> IntArray:
@@ -404,11 +410,12 @@ class JaakkolaLearner:
         self._rsum += rsum
         self._nr += B
         delta = r - self._rsum / self._nr
-        observe_step(
+        self._n_last = observe_step(
             np.ascontiguousarray(s, dtype=np.int64),
             np.ascontiguousarray(a, dtype=np.int64),
             delta, gamma, self._G, self._W, self._e, self._eps, self._tol,
             self._val, self._bh, self._k, self._pi, self._legal, self._ep, self._P, self._M,
+            self._avg_sum, self._avg_n, self._last_s, self._last_c, self._last_h,
         )  # fmt: skip
         G1 = self._G * gamma
         self._G = G1
@@ -446,6 +453,33 @@ class JaakkolaLearner:
         self._G = 1.0
         self._W = np.zeros(self.n_traces)
         self._dirty = False
+
+    def start_averaging(self) -> None:
+        """From the next :meth:`observe` on, collect the visit-weighted mean of π.
+
+        Each observed trace adds π(·|s_b) as it was when the trace acted (before the
+        step's update) to the state's sum; :attr:`averaged_policy` is then exactly the
+        expected action frequencies of the traces over the averaging window.
+        """
+        if self._avg_n.shape[0] == 0:
+            self._avg_sum = np.zeros((self.n_states, self.n_actions))
+            self._avg_n = np.zeros(self.n_states, dtype=np.int64)
+
+    @property
+    def averaged_policy(self) -> tuple[FloatArray, IntArray]:
+        """``(sum, n)``: Σ count·π(·|s) (S×A) and the visits (S) since :meth:`start_averaging`.
+
+        Both are zero-size before averaging starts.
+        """
+        return _readonly(self._avg_sum), _readonly(self._avg_n)
+
+    @property
+    def last_visited(self) -> tuple[IntArray, IntArray, FloatArray]:
+        """``(states, counts, entropy)`` of the last :meth:`observe`: its distinct states
+        (sorted), how many traces were in each, and the entropy (nats) of π(·|s) after
+        the update."""
+        n = self._n_last
+        return _readonly(self._last_s[:n]), _readonly(self._last_c[:n]), _readonly(self._last_h[:n])
 
     # ------------------------------------------------------------- read access
     @property

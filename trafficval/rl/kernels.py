@@ -34,13 +34,22 @@ def observe_step(
     ep: np.ndarray,
     P: np.ndarray,
     M: np.ndarray,
-) -> None:
+    avg_sum: np.ndarray,
+    avg_n: np.ndarray,
+    out_states: np.ndarray,
+    out_counts: np.ndarray,
+    out_entropy: np.ndarray,
+) -> int:
     """One global step for B traces, in place on the learner's tables.
 
     ``s``, ``a``, ``delta``: per trace state, action and r_b - R. ``G``, ``W``: the
     current epoch's Π γ and Σ G·δ_b *before* this step; ``val`` (S, A+1) q̂ and v̂,
     ``bh`` (S, A+1, B) scaled traces, ``k`` (S, A+1) counts, ``pi`` (S, A), ``legal``
     (S, A), ``ep`` (S,) epoch of the last touch, ``P``/``M`` the epoch transfer factors.
+    ``avg_sum`` (S, A) / ``avg_n`` (S,), unless empty, collect count·π(·|s) of the policy
+    the traces acted by (π before this update). Returns the number U of distinct
+    states, written sorted to ``out_states[:U]`` with their counts in this step and the
+    entropy (nats) of π(·|s) after the update.
     """
     B = s.shape[0]
     A = pi.shape[1]
@@ -67,6 +76,12 @@ def observe_step(
     for grp in nb.prange(n_groups):
         j0, j_end = first[grp], first[grp + 1]
         st = s[order[j0]]
+        out_states[grp] = st
+        out_counts[grp] = j_end - j0
+        if avg_n.shape[0] > 0:
+            avg_n[st] += j_end - j0
+            for x in range(A):
+                avg_sum[st, x] += (j_end - j0) * pi[st, x]
         Z = np.empty(B)
         q = np.empty(A1)
         e0 = ep[st]
@@ -115,12 +130,18 @@ def observe_step(
         for x in range(A):
             if legal[st, x] and q[x] >= thr:
                 n_ties += 1
+        h = 0.0
         for x in range(A):
             greedy = 1.0 / n_ties if (legal[st, x] and q[x] >= thr) else 0.0
-            pi[st, x] = (1.0 - eps) * pi[st, x] + eps * greedy
+            p_new = (1.0 - eps) * pi[st, x] + eps * greedy
+            pi[st, x] = p_new
+            if p_new > 0.0:
+                h -= p_new * np.log(p_new)
+        out_entropy[grp] = h
         ep[st] = epoch
     for b in range(B):
         W[b] = W1[b]
+    return n_groups
 
 
 @nb.njit(cache=True, nogil=True)

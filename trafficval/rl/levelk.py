@@ -319,8 +319,6 @@ def train_level(
     learner = JaakkolaLearner(S, N_ACTIONS, T, config.learner, legal=legal_actions(config.spaces))
     rng = np.random.default_rng(learner_ss)
     avg_start = E - round(tr.average_fraction * E)
-    pi_sum = np.zeros((S, N_ACTIONS))
-    pi_n = np.zeros(S, dtype=np.int64)
     tracker = TopStateTracker(S)
     neighbours = NeighbourCounter(sim, L)
     level0_visits = np.zeros(S, dtype=np.int64) if level == 1 and tr.save_level0 else None
@@ -336,17 +334,16 @@ def train_level(
         ep_other = ep_visible = 0
         opp_states: list[IntArray] = []
         averaging = ep >= avg_start
+        if averaging:  # from now on: the policy the learners act by, weighted by visits
+            learner.start_averaging()
         for t in range(SPE):
             s = sim.observation.states[:, :L].reshape(-1)
-            us, cnt = np.unique(s, return_counts=True)
-            if averaging:  # the policy the learners act by now, weighted by their visits
-                pi_sum[us] += cnt[:, None] * learner.policy[us]
-                pi_n[us] += cnt
             a = learner.act(s, rng)
             res = sim.step(external=a.reshape(B, L))
             r = res.reward[:, :L].reshape(-1)
             learner.observe(s, a, r)
-            tracker.record(us, cnt, learner.policy, learner.visits)
+            us, cnt, h = learner.last_visited
+            tracker.record(us, cnt, learner.visits[us], h)
             terms = res.terms
             sums += (
                 r.sum(),
@@ -393,9 +390,11 @@ def train_level(
 
     visits = learner.visits.copy()
     probs = learner.policy.copy()
-    seen = pi_n > 0
-    mean_pi = pi_sum[seen] / pi_n[seen, None]
-    probs[seen] = mean_pi / mean_pi.sum(axis=1, keepdims=True)
+    pi_sum, pi_n = learner.averaged_policy
+    seen = pi_n > 0 if pi_n.size else np.zeros(S, dtype=bool)
+    if seen.any():
+        mean_pi = pi_sum[seen] / pi_n[seen, None]
+        probs[seen] = mean_pi / mean_pi.sum(axis=1, keepdims=True)
     q, v = learner.q.copy(), learner.v.copy()
     diag = TrainingDiagnostics(
         level, episodes_frame(stats), tracker.frame(visits, level, config.spaces), None

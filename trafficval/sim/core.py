@@ -62,7 +62,7 @@ from trafficval.policy import Policy
 from trafficval.scene import POSITION_RESOLUTION_M
 from trafficval.sim import kernels
 from trafficval.sim.level0 import Level0Driver
-from trafficval.sim.reward import RewardTerms, reward_terms
+from trafficval.sim.reward import EFFORT, RewardTerms
 from trafficval.spaces import N_SLOTS, Action, Slot, StateSpace
 
 IntArray = npt.NDArray[np.int64]
@@ -180,7 +180,11 @@ class PolicyDriver:
     def act(self, states: IntArray, rng: RandomSource) -> IntArray:
         s = np.asarray(states, dtype=np.int64)
         u = np.asarray(rng.random(s.shape), dtype=np.float64)
-        return (self._cdf[s] <= u[..., None]).sum(axis=-1, dtype=np.int64)
+        if s.size and (s.min() < 0 or s.max() >= self._cdf.shape[0]):
+            raise IndexError(f"states must be in [0, {self._cdf.shape[0]})")
+        out = np.empty(s.shape, dtype=np.int64)
+        kernels.inverse_cdf(self._cdf, s.reshape(-1), u.reshape(-1), out.reshape(-1))
+        return out
 
 
 def driver_for(policy: Policy | None, spaces: SpacesConfig) -> Driver:
@@ -528,9 +532,7 @@ class BatchedSim:
             self._replace(collided, y_new, v_new, lane_new, vbar[:, 0])
         self.y, self.v, self.lane = y_new, v_new, lane_new
         self.observation = self._observe()
-        terms = reward_terms(
-            collided, v1, vbar, self.observation.front_distance, act, self.reward_config
-        )
+        terms = self._reward(collided, v1, vbar[:, 0], act)
         self.t += 1
         return StepResult(
             states=obs0.states,
@@ -605,13 +607,33 @@ class BatchedSim:
         collider splits its gap in two halves, so two colliders never share one.
         """
         nl = self.sim.n_lanes
-        cb = np.nonzero(collided)[0]  # env of every collider, env-major, vehicle order
+        n_col = collided.sum(axis=1)
         gens = self._generators
-        want = np.array([gens[b].integers(1, nl + 1) for b in cb], dtype=np.int64) - 1
+        # one draw call per env with colliders: its colliders' lanes, in vehicle order
+        want = (
+            np.concatenate(
+                [gens[b].integers(1, nl + 1, size=n) for b, n in enumerate(n_col.tolist()) if n]
+            )
+            - 1
+        )
         kernels.replace(
             collided, y, v, lane, np.ascontiguousarray(vbar), want, nl,
             self.sim.road_length_m, 2.0 * self.sim.vehicle_length_m,
         )  # fmt: skip
+
+    def _reward(
+        self, collided: BoolArray, v1: FloatArray, vbar: FloatArray, act: IntArray
+    ) -> RewardTerms:
+        """:func:`~trafficval.sim.reward.reward_terms` of the step, as one kernel."""
+        rc = self.reward_config
+        shape = v1.shape
+        out = [np.empty(shape) for _ in range(5)]
+        kernels.reward(
+            collided, v1, np.ascontiguousarray(vbar), self.observation.front_distance,
+            np.ascontiguousarray(act, dtype=np.int64), EFFORT,
+            np.array([rc.w_collision, rc.w_speed, rc.w_distance, rc.w_effort]), *out,
+        )  # fmt: skip
+        return RewardTerms(*out)
 
     def _observe(self) -> Observation:
         """States of all vehicles: the ring scene and the spaces' classes, one kernel."""

@@ -463,3 +463,55 @@ def replace(
             G[li, f] = half
             R[li, f] = pos
             fill[li] = f + 1
+
+
+@nb.njit(cache=True, nogil=True)
+def reward(
+    collided: np.ndarray,
+    v1: np.ndarray,
+    vbar: np.ndarray,
+    front_distance: np.ndarray,
+    act: np.ndarray,
+    effort_table: np.ndarray,
+    weights: np.ndarray,
+    collision: np.ndarray,
+    speed: np.ndarray,
+    distance: np.ndarray,
+    effort: np.ndarray,
+    total: np.ndarray,
+) -> None:
+    """The terms and the total of :func:`trafficval.sim.reward.reward_terms`, same order.
+
+    ``weights``: collision, speed, distance, effort; ``vbar`` (B,) the env mean speed.
+    """
+    B, N = v1.shape
+    wc, ws, wd, we = weights[0], weights[1], weights[2], weights[3]
+    for b in range(B):
+        vb = vbar[b]
+        for i in range(N):
+            c = -1.0 if collided[b, i] else 0.0
+            s = -abs(v1[b, i] - vb) / vb
+            d = float(front_distance[b, i] - _NOMINAL)
+            e = effort_table[act[b, i]]
+            collision[b, i] = c
+            speed[b, i] = s
+            distance[b, i] = d
+            effort[b, i] = e
+            total[b, i] = wc * c + ws * s + wd * d + we * e
+
+
+@nb.njit(cache=True, nogil=True)
+def inverse_cdf(cdf: np.ndarray, states: np.ndarray, u: np.ndarray, out: np.ndarray) -> None:
+    """``out = #{j : cdf[state, j] <= u}`` elementwise (flat arrays): a ~ π(·|s) by inverse CDF.
+
+    ``cdf`` (S, A-1) holds the cumulative probabilities without the last column.
+    """
+    n_cols = cdf.shape[1]
+    for i in range(states.shape[0]):
+        st = states[i]
+        x = u[i]
+        n = 0
+        for j in range(n_cols):
+            if cdf[st, j] <= x:
+                n += 1
+        out[i] = n
