@@ -96,7 +96,7 @@ class NumpyBatchedSim(BatchedSim):
         cb, ci = np.nonzero(collided)
         r_in_env = np.arange(cb.size) - (np.cumsum(n_col) - n_col)[cb]
         drawn = {
-            b: self._generators[b].integers(1, nl + 1, size=n)
+            b: np.minimum((self._generators[b].random(n) * nl).astype(np.int64), nl - 1)
             for b, n in enumerate(n_col.tolist())
             if n
         }
@@ -104,7 +104,7 @@ class NumpyBatchedSim(BatchedSim):
             sel = r_in_env == r
             eb, ei = cb[sel], ci[sel]
             k = np.arange(eb.size)
-            want = np.array([drawn[b][r] for b in eb]) - 1
+            want = np.array([drawn[b][r] for b in eb], dtype=np.int64)
             Ge = G[eb]
             in_lane = Ge[k, want].argmax(axis=1)
             best = Ge.reshape(eb.size, -1).argmax(axis=1)

@@ -609,13 +609,10 @@ class BatchedSim:
         nl = self.sim.n_lanes
         n_col = collided.sum(axis=1)
         gens = self._generators
-        # one draw call per env with colliders: its colliders' lanes, in vehicle order
-        want = (
-            np.concatenate(
-                [gens[b].integers(1, nl + 1, size=n) for b, n in enumerate(n_col.tolist()) if n]
-            )
-            - 1
-        )
+        # one uniform per collider from its env's generator (one call per env with
+        # colliders), in vehicle order; lane floor(u * n_lanes) is uniform over the lanes
+        u = np.concatenate([gens[b].random(n) for b, n in enumerate(n_col.tolist()) if n])
+        want = np.minimum((u * nl).astype(np.int64), nl - 1)
         kernels.replace(
             collided, y, v, lane, np.ascontiguousarray(vbar), want, nl,
             self.sim.road_length_m, 2.0 * self.sim.vehicle_length_m,
