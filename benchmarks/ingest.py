@@ -17,6 +17,7 @@ Targets: (b)/(a) <= 2.0, cached <= 0.5 x (a), peak memory <= 4 GB.
 from __future__ import annotations
 
 import argparse
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -144,13 +145,21 @@ sys.exit(main(["ingest", *sys.argv[1:]]))
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scale", type=float, default=1.0, help="fraction of the full size")
-    ap.add_argument("--keep", default=None, help="folder to write the files into (kept)")
+    ap.add_argument("--keep", default=None,
+                    help="folder to write the files into (kept; reused if already there)")
     args = ap.parse_args()
     folder = Path(args.keep or tempfile.mkdtemp(prefix="tv-bench-"))
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    paths, csv = write_files(folder, args.scale)
-    print(f"wrote synthetic files in {time.perf_counter() - t0:.1f} s to {folder}")
+    paths = [folder / f"trajectories-{p}.txt" for p in PERIODS]
+    csv = folder / "ngsim_us101.csv"
+    if args.keep and all(p.exists() for p in [*paths, csv]):
+        print(f"reusing the synthetic files in {folder}")
+    else:
+        paths, csv = write_files(folder, args.scale)
+        print(f"wrote synthetic files in {time.perf_counter() - t0:.1f} s to {folder}")
+    for old in folder.glob("cache-*"):  # every run measures a fresh cache
+        shutil.rmtree(old)
     rows = sum(1 for p in paths for _ in open(p, "rb"))
     sizes = sum(p.stat().st_size for p in paths) / 1e6
     print(f"{rows:,} rows in {len(paths)} whitespace files ({sizes:.0f} MB)\n")

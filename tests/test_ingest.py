@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import bz2
 import gzip
+import os
 import zipfile
 from pathlib import Path
 
@@ -13,7 +14,7 @@ import pytest
 from ngsim_builders import Track, raw_table, write_dot_csv, write_whitespace
 
 from trafficval.config import FEET_TO_M, load_config
-from trafficval.dataset import build_steps
+from trafficval.dataset import build_steps, read_steps
 from trafficval.ingest import IngestError, read_source
 
 TRACKS = [
@@ -247,3 +248,73 @@ def test_overlapping_files_are_rejected(tmp_path: Path, raw: pd.DataFrame) -> No
     e = write_whitespace(raw, d / f"{NAME}.txt")
     with pytest.raises(IngestError, match="the files overlap"):
         build_steps([c, e], CONFIG, use_cache=False)
+
+
+def _age(path: Path, seconds: float) -> None:
+    """Set a file's modification time ``seconds`` into the past (out of the racy window)."""
+    t = path.stat().st_mtime - seconds
+    os.utime(path, (t, t))
+
+
+def test_digest_memo_trusts_only_old_unchanged_files(tmp_path: Path, txt: Path) -> None:
+    from trafficval.artifacts import file_sha256
+    from trafficval.dataset import DigestMemo
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    memo = DigestMemo(cache)
+    assert memo.hash(txt) == file_sha256(txt)
+    assert memo.lookup(txt) is None  # just written: racy, not remembered
+    _age(txt, 60)
+    digest = memo.hash(txt)
+    assert memo.lookup(txt) == digest
+    memo.save()
+    assert DigestMemo(cache).lookup(txt) == digest  # persisted
+    # an edit of the same size, even with the old modification time restored,
+    # changes the ctime: the memo no longer answers
+    st = txt.stat()
+    data = bytearray(txt.read_bytes())
+    data[-2:-1] = b"9" if data[-2:-1] != b"9" else b"8"
+    txt.write_bytes(bytes(data))
+    os.utime(txt, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert DigestMemo(cache).lookup(txt) is None
+    (cache / "digests.json").write_text("{not json")
+    assert DigestMemo(cache).lookup(txt) is None  # a damaged memo is just empty
+
+
+def test_second_ingest_of_an_old_file_does_not_hash_it(
+    tmp_path: Path, txt: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import trafficval.dataset as ds
+
+    _age(txt, 60)
+    cache = tmp_path / "cache"
+    first, meta1, s1 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True)
+    assert s1.cache.startswith("miss")
+    # the cold run parsed while hashing: the frame entry carries the file's digest
+    digest = meta1["inputs"][0]["sha256"]
+    assert list(cache.glob(f"frames-{digest[:32]}-us-101-v*.parquet"))
+
+    def no_hash(path: object) -> str:
+        raise AssertionError(f"hashed {path} again")
+
+    monkeypatch.setattr(ds, "file_sha256", no_hash)
+    out = tmp_path / "steps.parquet"
+    second, meta2, s2 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True, out=out)
+    assert s2.cache.startswith("hit") and meta2["inputs"] == meta1["inputs"]
+    pd.testing.assert_frame_equal(first, second)
+    pd.testing.assert_frame_equal(read_steps(out)[0], first)
+
+
+def test_an_unwritable_cache_warns_and_the_ingest_still_works(
+    tmp_path: Path, txt: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import trafficval.dataset as ds
+
+    def disk_full(*args: object, **kwargs: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(ds, "write_parquet", disk_full)
+    with pytest.warns(UserWarning, match="No space left"):
+        steps, _, summary = build_steps([txt], CONFIG, cache_dir=tmp_path / "c", use_cache=True)
+    assert len(steps) == summary.decision_steps > 0

@@ -83,15 +83,35 @@ def provenance(**extra: Any) -> dict[str, Any]:
 
 
 def write_parquet(
-    df: pd.DataFrame, path: str | Path, metadata: Mapping[str, Any], *, compression: str = "zstd"
+    df: pd.DataFrame,
+    path: str | Path,
+    metadata: Mapping[str, Any],
+    *,
+    compression: str = "zstd",
+    write_statistics: bool = True,
+    dictionary_numeric: bool = True,
 ) -> None:
-    """Write ``df`` atomically with ``metadata`` (JSON) in the file's key-value metadata."""
+    """Write ``df`` atomically with ``metadata`` (JSON) in the file's key-value metadata.
+
+    ``write_statistics=False`` and ``dictionary_numeric=False`` (dictionary-encode
+    only the categorical and string columns) trade size for speed, for private caches.
+    """
     table = pa.Table.from_pandas(df, preserve_index=False)
     meta = dict(table.schema.metadata or {})
     meta[METADATA_KEY] = json.dumps(metadata, sort_keys=True, default=str).encode()
     table = table.replace_schema_metadata(meta)
+    dictionary: bool | list[str] = True
+    if not dictionary_numeric:
+        dictionary = [
+            f.name
+            for f in table.schema
+            if pa.types.is_dictionary(f.type) or pa.types.is_string(f.type)
+        ]
     with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, compression=compression)
+        pq.write_table(
+            table, tmp, compression=compression, use_dictionary=dictionary,
+            write_statistics=write_statistics,
+        )  # fmt: skip
 
 
 def read_parquet(path: str | Path) -> tuple[pd.DataFrame, dict[str, Any]]:

@@ -7,6 +7,18 @@ decision-step table under the hashes of all inputs plus the ``spaces``/``ingest`
 settings and the trafficval version (so a changed threshold recomputes).
 The cache lives in ``$TRAFFICVAL_CACHE`` or ``~/.cache/trafficval``; it is safe
 to delete at any time.
+
+Hashing costs time too (SHA-256 runs at ~140 MB/s on a CPU without SHA
+instructions: 3 s for a full export), so
+
+* the digest of a file is remembered in the cache (``digests.json``) by its
+  device, inode, size and modification/change times, as git's index does; an
+  entry is only trusted if the file was older than :data:`RACY_S` when it was
+  hashed and unchanged while it was, so an edit can never be mistaken for the old
+  content;
+* when no cached frame table could match (the cache holds none for the
+  location), a file is parsed at once while its digest is computed beside it,
+  instead of after it.
 """
 
 from __future__ import annotations
@@ -15,21 +27,39 @@ import hashlib
 import json
 import os
 import time
+import warnings
 from collections.abc import Callable, Sequence
-from concurrent.futures import Executor, ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
+import pyarrow as pa
 
 from trafficval import __version__
-from trafficval.artifacts import file_sha256, provenance, read_parquet, write_parquet
+from trafficval.artifacts import (
+    file_sha256,
+    provenance,
+    read_parquet,
+    write_parquet,
+    write_text_atomic,
+)
 from trafficval.config import Config
 from trafficval.ingest import PARSE_THREADS, IngestError, ReadStats, combine, read_source
 from trafficval.steps import StepStats, decision_steps
 
 CACHE_FORMAT = 1  # bump when the frame-table layout changes
+RACY_S = 2.0
+"""A file modified less than this many seconds before it was hashed is not remembered."""
+FRAMES_PARQUET: dict[str, Any] = {
+    "compression": "snappy",
+    "write_statistics": False,
+    "dictionary_numeric": False,
+}
+"""Frame-cache encoding: a private, read-back-whole file, so fast beats small (no
+dictionaries for the numeric columns, no statistics): about half the CPU of lz4 with
+dictionaries, which matters because the write runs beside the step computation."""
 
 
 def default_cache_dir() -> Path:
@@ -74,6 +104,82 @@ class IngestSummary:
         return out
 
 
+class DigestMemo:
+    """SHA-256 of files remembered by (device, inode, size, mtime, ctime) in the cache.
+
+    ``lookup`` returns a digest only if the file's stat still matches the one it
+    was hashed with; ``hash`` computes a digest and remembers it unless the file is
+    racy (modified within :data:`RACY_S` of hashing) or changed while hashed;
+    ``save`` writes the memo atomically (a lost update only costs a re-hash).
+    """
+
+    def __init__(self, cache_dir: Path) -> None:
+        self.path = cache_dir / "digests.json"
+        self._entries: dict[str, dict[str, Any]] = {}
+        self._changed = False
+        try:
+            loaded = json.loads(self.path.read_text())
+            if isinstance(loaded, dict):
+                self._entries = loaded
+        except (OSError, ValueError):
+            pass
+
+    @staticmethod
+    def _stat(path: Path) -> tuple[str, list[int]]:
+        st = os.stat(path)
+        return f"{st.st_dev}:{st.st_ino}", [st.st_size, st.st_mtime_ns, st.st_ctime_ns]
+
+    def lookup(self, path: str | Path) -> str | None:
+        key, sig = self._stat(Path(path))
+        entry = self._entries.get(key)
+        if isinstance(entry, dict) and entry.get("stat") == sig:
+            digest = entry.get("sha256")
+            return digest if isinstance(digest, str) else None
+        return None
+
+    def hash(self, path: str | Path) -> str:
+        p = Path(path)
+        start_ns = time.time_ns()
+        key, sig = self._stat(p)
+        digest = file_sha256(p)
+        if self._stat(p) == (key, sig) and start_ns - sig[1] > RACY_S * 1e9:
+            self._entries[key] = {"stat": sig, "sha256": digest}
+            self._changed = True
+        return digest
+
+    def save(self) -> None:
+        if self._changed:
+            write_text_atomic(self.path, json.dumps(self._entries))
+            self._changed = False
+
+
+def _frames_cache_path(cache_dir: Path, digest: str, location: str) -> Path:
+    return cache_dir / f"frames-{digest[:32]}-{location}-v{CACHE_FORMAT}.parquet"
+
+
+def _write_frames(
+    frames: pd.DataFrame, stats: ReadStats, cache_dir: Path, location: str, digest: Any
+) -> None:
+    """Write a frame-cache entry; ``digest`` may be a future still being computed.
+
+    A cache that cannot be written (disk full, permissions) costs speed, not the
+    result: it is reported as a warning.
+    """
+    try:
+        d = digest.result() if isinstance(digest, Future) else digest
+        meta = {"read_stats": asdict(stats), "sha256": d}
+        write_parquet(frames, _frames_cache_path(cache_dir, d, location), meta, **FRAMES_PARQUET)
+    except (OSError, ValueError, pa.ArrowException) as exc:
+        warnings.warn(f"{cache_dir}: could not write a frame-cache entry ({exc})", stacklevel=1)
+
+
+def _write_steps_cache(steps: pd.DataFrame, path: Path, meta: dict[str, Any]) -> None:
+    try:
+        write_parquet(steps, path, meta)
+    except (OSError, ValueError, pa.ArrowException) as exc:
+        warnings.warn(f"{path}: could not write the step-cache entry ({exc})", stacklevel=1)
+
+
 def load_frames(
     path: str | Path,
     *,
@@ -91,7 +197,7 @@ def load_frames(
     digest = digest or file_sha256(p)
     cached = None
     if cache_dir is not None:
-        cached = cache_dir / f"frames-{digest[:32]}-{location}-v{CACHE_FORMAT}.parquet"
+        cached = _frames_cache_path(cache_dir, digest, location)
         if cached.exists():
             try:
                 frames, meta = read_parquet(cached)
@@ -100,12 +206,11 @@ def load_frames(
             except (ValueError, KeyError, TypeError, OSError):
                 cached.unlink(missing_ok=True)  # a damaged cache entry is just recomputed
     frames, stats = read_source(p, location=location)
-    if cached is not None:
-        meta = {"read_stats": asdict(stats), "sha256": digest}
+    if cache_dir is not None:
         if writer is None:
-            write_parquet(frames, cached, meta, compression="lz4")
+            _write_frames(frames, stats, cache_dir, location, digest)
         else:
-            writer.submit(write_parquet, frames, cached, meta, compression="lz4")
+            writer.submit(_write_frames, frames, stats, cache_dir, location, digest)
     return frames, stats, False
 
 
@@ -116,11 +221,14 @@ def build_steps(
     cache_dir: Path | None = None,
     use_cache: bool | None = None,
     on_file: Callable[[str], None] | None = None,
+    out: str | Path | None = None,
 ) -> tuple[pd.DataFrame, dict[str, Any], IngestSummary]:
     """Decision-step table of NGSIM files, its metadata and the ingest summary.
 
     This is what ``trafficval ingest`` runs; the returned metadata (config,
     inputs with their SHA-256, counts, version) is what the output file records.
+    With ``out`` the table is also written there (:func:`write_steps`), while the
+    cache entries are being written beside it.
     """
     t0 = time.perf_counter()
     if not paths:
@@ -132,66 +240,117 @@ def build_steps(
     for p in paths:
         if not Path(p).is_file():
             raise IngestError(str(p), "file not found")
-    # files are hashed and parsed PARSE_THREADS at a time (hashlib and the C parser
-    # release the GIL)
-    with ThreadPoolExecutor(PARSE_THREADS) as pool:
-        digests = list(pool.map(file_sha256, paths))
+    memo = DigestMemo(cdir) if cdir is not None else None
+    known = [memo.lookup(p) if memo is not None else None for p in paths]
+
+    def steps_cache_of(digests: list[str]) -> Path | None:
+        parts = [sorted(digests), location, config.digest("spaces", "ingest"), __version__]
+        key = hashlib.sha256(json.dumps([*parts, CACHE_FORMAT]).encode()).hexdigest()[:32]
+        return None if cdir is None else cdir / f"steps-{key}.parquet"
+
+    # a file may be parsed while it is hashed only if no cached frame table could
+    # be its own; otherwise the digest comes first (a hit skips the parse)
+    speculate = cdir is None or not any(cdir.glob(f"frames-*-{location}-v{CACHE_FORMAT}.parquet"))
+    hasher = ThreadPoolExecutor(PARSE_THREADS)
+    try:
+        futures: list[Future[str]] = []
+        for p, d in zip(paths, known, strict=True):
+            if d is None:
+                futures.append(hasher.submit(memo.hash if memo is not None else file_sha256, p))
+            else:
+                done: Future[str] = Future()
+                done.set_result(d)
+                futures.append(done)
+        if not speculate:
+            digests = [f.result() for f in futures]
+            cached = _steps_cache_hit(steps_cache_of(digests), summary, digests, paths, t0)
+            if cached is not None:
+                if out is not None:
+                    write_steps(cached[0], cached[1], out)
+                return cached
+
+        tables, labels, hits = [], [], 0
+        stats = ReadStats()
+        per_file: list[tuple[pd.DataFrame, StepStats]] = []
+        with ThreadPoolExecutor(1) as writer, ThreadPoolExecutor(PARSE_THREADS) as pool:
+
+            def load(i: int) -> tuple[pd.DataFrame, ReadStats, bool, Any]:
+                if speculate:
+                    frames, st = read_source(paths[i], location=location)
+                    hit = False
+                    if cdir is not None:
+                        writer.submit(_write_frames, frames, st, cdir, location, futures[i])
+                else:
+                    frames, st, hit = load_frames(
+                        paths[i], location=location, cache_dir=cdir,
+                        digest=futures[i].result(), writer=writer,
+                    )  # fmt: skip
+                # the file's own decision steps, while the other worker parses the next
+                return frames, st, hit, decision_steps(frames, config)
+
+            for p, (frames, st, hit, result) in zip(
+                paths, pool.map(load, range(len(paths))), strict=True
+            ):
+                if on_file is not None:
+                    on_file(Path(p).name)
+                hits += hit
+                tables.append(frames)
+                labels.append(str(p))
+                stats.add(st)
+                per_file.append(result)
+            digests = [f.result() for f in futures]
+            summary.files = [
+                {"name": Path(p).name, "sha256": d} for p, d in zip(paths, digests, strict=True)
+            ]
+            steps, step_stats = _steps_of(tables, labels, per_file, config)
+            del tables
+            _fill(summary, stats, step_stats)
+            if cdir is not None:
+                summary.cache = f"miss (frames cached for {hits}/{len(paths)} files)"
+            meta = provenance(
+                kind="decision-steps",
+                config=config.to_dict(),
+                inputs=summary.files,
+                location=location,
+            )
+            summary.wall_time_s = time.perf_counter() - t0
+            meta["summary"] = asdict(summary)
+            steps_cache = steps_cache_of(digests)
+            if steps_cache is not None:
+                writer.submit(_write_steps_cache, steps, steps_cache, meta)
+            if out is not None:
+                write_steps(steps, meta, out)
+            if memo is not None:
+                memo.save()
+        return steps, meta, summary
+    finally:
+        hasher.shutdown(wait=True)
+
+
+def _steps_cache_hit(
+    steps_cache: Path | None,
+    summary: IngestSummary,
+    digests: list[str],
+    paths: Sequence[str | Path],
+    t0: float,
+) -> tuple[pd.DataFrame, dict[str, Any], IngestSummary] | None:
+    """The cached step table of these inputs and settings, or None (a damaged one is dropped)."""
     summary.files = [
         {"name": Path(p).name, "sha256": d} for p, d in zip(paths, digests, strict=True)
     ]
-    parts = [sorted(digests), location, config.digest("spaces", "ingest"), __version__]
-    key = hashlib.sha256(json.dumps([*parts, CACHE_FORMAT]).encode()).hexdigest()[:32]
-    steps_cache = None if cdir is None else cdir / f"steps-{key}.parquet"
-    if steps_cache is not None and steps_cache.exists():
-        try:
-            steps, meta = read_parquet(steps_cache)
-            for k, v in meta["summary"].items():
-                if k not in ("cache", "wall_time_s", "files"):
-                    setattr(summary, k, v)
-            summary.cache = f"hit ({steps_cache.name})"
-            summary.wall_time_s = time.perf_counter() - t0
-            meta = {**meta, "summary": asdict(summary)}
-            return steps, meta, summary
-        except (ValueError, KeyError, TypeError, OSError):
-            steps_cache.unlink(missing_ok=True)
-
-    tables, labels, hits = [], [], 0
-    stats = ReadStats()
-    per_file: list[tuple[pd.DataFrame, StepStats]] = []
-    with ThreadPoolExecutor(1) as writer, ThreadPoolExecutor(PARSE_THREADS) as pool:
-
-        def load(job: tuple[str | Path, str]) -> tuple[pd.DataFrame, ReadStats, bool, Any]:
-            frames, st, hit = load_frames(
-                job[0], location=location, cache_dir=cdir, digest=job[1], writer=writer
-            )
-            # the file's own decision steps, while the other worker parses the next file
-            return frames, st, hit, decision_steps(frames, config)
-
-        jobs = zip(paths, digests, strict=True)
-        for p, (frames, st, hit, result) in zip(paths, pool.map(load, jobs), strict=True):
-            if on_file is not None:
-                on_file(Path(p).name)
-            hits += hit
-            tables.append(frames)
-            labels.append(str(p))
-            stats.add(st)
-            per_file.append(result)
-    steps, step_stats = _steps_of(tables, labels, per_file, config)
-    del tables
-    _fill(summary, stats, step_stats)
-    if cdir is not None:
-        summary.cache = f"miss (frames cached for {hits}/{len(paths)} files)"
-    meta = provenance(
-        kind="decision-steps",
-        config=config.to_dict(),
-        inputs=summary.files,
-        location=location,
-    )
-    summary.wall_time_s = time.perf_counter() - t0
-    meta["summary"] = asdict(summary)
-    if steps_cache is not None:
-        write_parquet(steps, steps_cache, meta)
-    return steps, meta, summary
+    if steps_cache is None or not steps_cache.exists():
+        return None
+    try:
+        steps, meta = read_parquet(steps_cache)
+        for k, v in meta["summary"].items():
+            if k not in ("cache", "wall_time_s", "files"):
+                setattr(summary, k, v)
+        summary.cache = f"hit ({steps_cache.name})"
+        summary.wall_time_s = time.perf_counter() - t0
+        return steps, {**meta, "summary": asdict(summary)}, summary
+    except (ValueError, KeyError, TypeError, OSError):
+        steps_cache.unlink(missing_ok=True)
+        return None
 
 
 def _steps_of(

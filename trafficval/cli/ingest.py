@@ -40,7 +40,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         from tqdm import tqdm
 
-        from trafficval.dataset import build_steps, write_steps
+        from trafficval.dataset import build_steps
 
         config, _ = resolve_config(args, {"ingest": {"location": args.location}})
         bar = tqdm(total=len(args.paths), desc="ingest", unit="file", leave=False,
@@ -51,14 +51,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             bar.update(1)
 
         try:
-            steps, meta, summary = build_steps(
+            _, _, summary = build_steps(
                 args.paths, config,
                 cache_dir=Path(args.cache_dir) if args.cache_dir else None,
-                use_cache=False if args.no_cache else None, on_file=on_file,
+                use_cache=False if args.no_cache else None, on_file=on_file, out=args.out,
             )  # fmt: skip
         finally:
             bar.close()
-        write_steps(steps, meta, args.out)
         print_summary(f"trafficval ingest -> {args.out}", summary.rows(), quiet=args.quiet)
         return EXIT_OK
 

@@ -100,8 +100,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from trafficval.rl.kernels import observe_step, sample_actions
-
 __all__ = ["JaakkolaConfig", "JaakkolaLearner"]
 
 FloatArray = NDArray[np.float64]
@@ -270,6 +268,9 @@ class JaakkolaLearner:
                 raise ValueError(f"{name} must be an integer >= 1, got {val!r}")
         if not _is_real(rebase_threshold) or not 0.0 < float(rebase_threshold) < 1.0:
             raise ValueError(f"rebase_threshold must be in (0, 1), got {rebase_threshold!r}")
+        from trafficval.rl import kernels  # numba: imported by learners, not by configs
+
+        self._kernels = kernels
         self.config = config if config is not None else JaakkolaConfig()
         if not isinstance(self.config, JaakkolaConfig):
             raise TypeError(f"config must be a JaakkolaConfig, got {type(self.config).__name__}")
@@ -338,7 +339,10 @@ class JaakkolaLearner:
             return np.zeros(0, dtype=np.int64)
         u = rng.random(s.size)
         out = np.empty(s.size, dtype=np.int64)
-        if sample_actions(self._pi, np.ascontiguousarray(s, dtype=np.int64), u, out) >= 0:
+        if (
+            self._kernels.sample_actions(self._pi, np.ascontiguousarray(s, dtype=np.int64), u, out)
+            >= 0
+        ):
             raise ValueError(
                 f"states must be in [0, {self.n_states}), got values in [{s.min()}, {s.max()}]"
             )
@@ -410,7 +414,7 @@ class JaakkolaLearner:
         self._rsum += rsum
         self._nr += B
         delta = r - self._rsum / self._nr
-        self._n_last = observe_step(
+        self._n_last = self._kernels.observe_step(
             np.ascontiguousarray(s, dtype=np.int64),
             np.ascontiguousarray(a, dtype=np.int64),
             delta, gamma, self._G, self._W, self._e, self._eps, self._tol,
