@@ -55,6 +55,23 @@ class StepStats:
     excluded: dict[str, int] = field(default_factory=lambda: dict.fromkeys(EXCLUSION_REASONS, 0))
 
 
+def _codes(column: pd.Series) -> tuple[np.ndarray, pd.Index]:
+    """Codes of a column against its sorted distinct values (``pd.factorize(sort=True)``).
+
+    The readers give categoricals: their codes are used directly when the categories
+    are sorted and all used, which skips a hash pass over millions of rows.
+    """
+    if isinstance(column.dtype, pd.CategoricalDtype):
+        cats = column.cat.categories
+        codes = column.cat.codes.to_numpy()
+        if cats.is_monotonic_increasing and codes.min() >= 0:
+            used = np.bincount(codes, minlength=len(cats)) > 0
+            if used.all():
+                return codes.astype(np.int64), cats
+    codes, uniques = pd.factorize(column, sort=True)
+    return codes, pd.Index(uniques)
+
+
 def decision_steps(frames: pd.DataFrame, config: Config) -> tuple[pd.DataFrame, StepStats]:
     """Decision-step table (one row per driver per used step) of a frame table.
 
@@ -66,8 +83,8 @@ def decision_steps(frames: pd.DataFrame, config: Config) -> tuple[pd.DataFrame, 
     n = len(frames)
     if n == 0:
         return pd.DataFrame({c: pd.Series(dtype="float64") for c in STEP_COLUMNS}), stats
-    loc_codes, loc_uniques = pd.factorize(frames["location"], sort=True)
-    per_codes, per_uniques = pd.factorize(frames["period"], sort=True)
+    loc_codes, loc_uniques = _codes(frames["location"])
+    per_codes, per_uniques = _codes(frames["period"])
     vid = frames["vehicle_id"].to_numpy(np.int64)
     frame = frames["frame"].to_numpy(np.int64)
     lane = frames["lane"].to_numpy(np.int64)
@@ -79,12 +96,18 @@ def decision_steps(frames: pd.DataFrame, config: Config) -> tuple[pd.DataFrame, 
     track_id = np.cumsum(new_track) - 1
     stats.vehicles = int(track_id[-1]) + 1
     stats.frame_rows = n
-    stats.frames = int(np.unique(lp_code * (int(frame.max()) + 1) + frame).size)
+    # distinct (location, period, frame): a presence table, cheaper than np.unique
+    f_lo, f_hi = int(frame.min()), int(frame.max())
+    seen = np.zeros((int(lp_code.max()) + 1) * (f_hi - f_lo + 1), dtype=bool)
+    seen[lp_code * (f_hi - f_lo + 1) + (frame - f_lo)] = True
+    stats.frames = int(np.count_nonzero(seen))
     order_ok = np.all((np.diff(frame) > 0) | new_track[1:])
     if not order_ok:
         raise ValueError("frame table must be sorted by location, period, vehicle and frame")
 
-    modelled = np.isin(lane, np.asarray(config.ingest.modelled_lanes))
+    lane_table = np.zeros(max(int(lane.max()), *config.ingest.modelled_lanes) + 1, dtype=bool)
+    lane_table[list(config.ingest.modelled_lanes)] = True
+    modelled = lane_table[np.maximum(lane, 0)] & (lane >= 0)
     off = np.concatenate([[0], np.cumsum(~modelled)])  # off[i] = off-mainline rows before i
 
     # track-level partial steps
@@ -151,5 +174,6 @@ def decision_steps(frames: pd.DataFrame, config: Config) -> tuple[pd.DataFrame, 
     )
     out = pd.DataFrame(cols)
     stats.decision_steps = len(out)
-    stats.drivers = int(np.unique(track_id[start]).size)
+    tracks = track_id[start]  # sorted: count the changes
+    stats.drivers = int(tracks.size and 1 + np.count_nonzero(tracks[1:] != tracks[:-1]))
     return out, stats
