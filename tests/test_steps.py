@@ -109,3 +109,23 @@ def test_unsorted_frame_table_is_rejected(steps, tmp_path: Path) -> None:
     frames, _ = read_source(path)
     with pytest.raises(ValueError, match="sorted"):
         decision_steps(frames.iloc[::-1].reset_index(drop=True), CONFIG)
+
+
+def test_steps_by_period_equal_the_whole_table(tmp_path: Path) -> None:
+    """Periods are independent: computing them apart (in two threads) changes nothing."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from trafficval.steps import decision_steps_by_period
+
+    tables, labels = [], []
+    for period in ("0750am-0805am", "0805am-0820am"):
+        path = write_whitespace(raw_table(TRACKS), tmp_path / f"trajectories-{period}.txt")
+        tables.append(read_source(path)[0])
+        labels.append(str(path))
+    both = combine(tables, labels)
+    whole, whole_stats = decision_steps(both, CONFIG)
+    with ThreadPoolExecutor(2) as pool:
+        split, split_stats = decision_steps_by_period(both, CONFIG, pool)
+    pd.testing.assert_frame_equal(split, whole)
+    assert split_stats == whole_stats
+    assert split_stats.decision_steps > 0 and whole["period"].nunique() == 2

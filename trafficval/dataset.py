@@ -47,7 +47,7 @@ from trafficval.artifacts import (
 )
 from trafficval.config import Config
 from trafficval.ingest import PARSE_THREADS, IngestError, ReadStats, combine, read_source
-from trafficval.steps import StepStats, decision_steps
+from trafficval.steps import StepStats, decision_steps, decision_steps_by_period, stack_steps
 
 CACHE_FORMAT = 1  # bump when the frame-table layout changes
 RACY_S = 2.0
@@ -272,7 +272,11 @@ def build_steps(
         tables, labels, hits = [], [], 0
         stats = ReadStats()
         per_file: list[tuple[pd.DataFrame, StepStats]] = []
-        with ThreadPoolExecutor(1) as writer, ThreadPoolExecutor(PARSE_THREADS) as pool:
+        with (
+            ThreadPoolExecutor(1) as writer,
+            ThreadPoolExecutor(PARSE_THREADS) as pool,
+            ThreadPoolExecutor(PARSE_THREADS) as blocks,
+        ):
 
             def load(i: int) -> tuple[pd.DataFrame, ReadStats, bool, Any]:
                 if speculate:
@@ -285,8 +289,9 @@ def build_steps(
                         paths[i], location=location, cache_dir=cdir,
                         digest=futures[i].result(), writer=writer,
                     )  # fmt: skip
-                # the file's own decision steps, while the other worker parses the next
-                return frames, st, hit, decision_steps(frames, config)
+                # the file's own decision steps (per period, as two workers can), while
+                # the other worker parses the next file
+                return frames, st, hit, decision_steps_by_period(frames, config, blocks)
 
             for p, (frames, st, hit, result) in zip(
                 paths, pool.map(load, range(len(paths))), strict=True
@@ -369,9 +374,7 @@ def _steps_of(
     results = per_file
     if sum(map(len, periods)) != len(set().union(*periods)):
         results = [decision_steps(combine(tables, labels), config)]
-    steps = [r[0] for r in results]
-    out = steps[0] if len(steps) == 1 else pd.concat(steps, ignore_index=True)
-    return out, [r[1] for r in results]
+    return stack_steps([r[0] for r in results]), [r[1] for r in results]
 
 
 def _fill(summary: IngestSummary, rs: ReadStats, step_stats: list[StepStats]) -> None:

@@ -24,7 +24,10 @@ lane (1-5 on US-101) throughout. Excluded steps are counted by reason:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
+from itertools import pairwise
 
 import numpy as np
 import pandas as pd
@@ -63,11 +66,13 @@ def _codes(column: pd.Series) -> tuple[np.ndarray, pd.Index]:
     """
     if isinstance(column.dtype, pd.CategoricalDtype):
         cats = column.cat.categories
-        codes = column.cat.codes.to_numpy()
+        codes = column.cat.codes.to_numpy().astype(np.int64)
         if cats.is_monotonic_increasing and codes.min() >= 0:
             used = np.bincount(codes, minlength=len(cats)) > 0
             if used.all():
-                return codes.astype(np.int64), cats
+                return codes, cats
+            return (np.cumsum(used) - 1)[codes], cats[used]  # drop unused categories
+        column = column.astype(object)
     codes, uniques = pd.factorize(column, sort=True)
     return codes, pd.Index(uniques)
 
@@ -177,3 +182,47 @@ def decision_steps(frames: pd.DataFrame, config: Config) -> tuple[pd.DataFrame, 
     tracks = track_id[start]  # sorted: count the changes
     stats.drivers = int(tracks.size and 1 + np.count_nonzero(tracks[1:] != tracks[:-1]))
     return out, stats
+
+
+def stack_steps(tables: Sequence[pd.DataFrame]) -> pd.DataFrame:
+    """Step tables one under the other; ``location``/``period`` stay categoricals
+    (of the union of their values, sorted)."""
+    if len(tables) == 1:
+        return tables[0]
+    out = pd.concat(tables, ignore_index=True)
+    for col in ("location", "period"):
+        values = sorted(set().union(*(t[col].unique() for t in tables)))
+        out[col] = out[col].astype(pd.CategoricalDtype(values))
+    return out
+
+
+def decision_steps_by_period(
+    frames: pd.DataFrame, config: Config, executor: Executor | None = None
+) -> tuple[pd.DataFrame, StepStats]:
+    """:func:`decision_steps` of each (location, period) block, in ``executor`` if given.
+
+    Periods never see each other (a neighbour lives in one frame of one period), so
+    the blocks are independent and the result is that of :func:`decision_steps` on
+    the whole table; an export holding three periods uses both cores this way.
+    """
+    if executor is None or len(frames) == 0:
+        return decision_steps(frames, config)
+    loc, _ = _codes(frames["location"])
+    per, per_names = _codes(frames["period"])
+    key = loc * max(len(per_names), 1) + per
+    cuts = np.flatnonzero(key[1:] != key[:-1]) + 1
+    if cuts.size == 0:
+        return decision_steps(frames, config)
+    bounds = [0, *cuts.tolist(), len(frames)]
+    blocks = [frames.iloc[a:b] for a, b in pairwise(bounds)]
+    results = list(executor.map(lambda f: decision_steps(f, config), blocks))
+    stats = StepStats()
+    for _, st in results:
+        stats.decision_steps += st.decision_steps
+        stats.drivers += st.drivers
+        stats.vehicles += st.vehicles
+        stats.frames += st.frames
+        stats.frame_rows += st.frame_rows
+        for k, v in st.excluded.items():
+            stats.excluded[k] += v
+    return stack_steps([r[0] for r in results]), stats
