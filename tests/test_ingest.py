@@ -227,12 +227,13 @@ def test_cache_hits_on_same_content_and_misses_on_change(
 
 def test_metadata_records_config_inputs_and_version(txt: Path) -> None:
     from trafficval import __version__
-    from trafficval.artifacts import file_sha256
+    from trafficval.artifacts import file_blake2b
 
     _, meta, summary = build_steps([txt], CONFIG, use_cache=False)
     assert meta["trafficval_version"] == __version__
     assert meta["config"]["spaces"]["close_m"] == 11.0
-    assert meta["inputs"] == [{"name": txt.name, "sha256": file_sha256(txt)}]
+    assert meta["inputs"] == [{"name": txt.name, "blake2b": file_blake2b(txt)}]
+    assert len(meta["inputs"][0]["blake2b"]) == 64  # BLAKE2b-256, as b2sum -l 256 prints
     assert meta["summary"]["decision_steps"] == summary.decision_steps > 0
 
 
@@ -257,13 +258,13 @@ def _age(path: Path, seconds: float) -> None:
 
 
 def test_digest_memo_trusts_only_old_unchanged_files(tmp_path: Path, txt: Path) -> None:
-    from trafficval.artifacts import file_sha256
+    from trafficval.artifacts import file_blake2b
     from trafficval.dataset import DigestMemo
 
     cache = tmp_path / "cache"
     cache.mkdir()
     memo = DigestMemo(cache)
-    assert memo.hash(txt) == file_sha256(txt)
+    assert memo.hash(txt) == file_blake2b(txt)
     assert memo.lookup(txt) is None  # just written: racy, not remembered
     _age(txt, 60)
     digest = memo.hash(txt)
@@ -292,13 +293,13 @@ def test_second_ingest_of_an_old_file_does_not_hash_it(
     first, meta1, s1 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True)
     assert s1.cache.startswith("miss")
     # the cold run parsed while hashing: the frame entry carries the file's digest
-    digest = meta1["inputs"][0]["sha256"]
+    digest = meta1["inputs"][0]["blake2b"]
     assert list(cache.glob(f"frames-{digest[:32]}-us-101-v*.parquet"))
 
     def no_hash(path: object) -> str:
         raise AssertionError(f"hashed {path} again")
 
-    monkeypatch.setattr(ds, "file_sha256", no_hash)
+    monkeypatch.setattr(ds, "file_blake2b", no_hash)
     out = tmp_path / "steps.parquet"
     second, meta2, s2 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True, out=out)
     assert s2.cache.startswith("hit") and meta2["inputs"] == meta1["inputs"]
@@ -318,3 +319,13 @@ def test_an_unwritable_cache_warns_and_the_ingest_still_works(
     with pytest.warns(UserWarning, match="No space left"):
         steps, _, summary = build_steps([txt], CONFIG, cache_dir=tmp_path / "c", use_cache=True)
     assert len(steps) == summary.decision_steps > 0
+
+
+def test_input_digest_is_b2sum_256(tmp_path: Path) -> None:
+    """Reference: GNU coreutils ``b2sum -l 256`` of the 4 bytes ``abc\\n``."""
+    from trafficval.artifacts import file_blake2b
+
+    (tmp_path / "x.txt").write_bytes(b"abc\n")
+    assert file_blake2b(tmp_path / "x.txt") == (
+        "6e25640baa7f9d4186663d80e7d62a82d4851651322ab4e68147533260c13d03"
+    )

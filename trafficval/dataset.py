@@ -1,15 +1,15 @@
 """NGSIM files to a decision-step table, with a content-addressed Parquet cache.
 
 Parsing a full US-101 period takes seconds; a second ingest of the same bytes
-should not. Each source file's frame table is cached under the SHA-256 of the
+should not. Each source file's frame table is cached under the BLAKE2b-256 of the
 file's content (so a renamed copy hits, an edited file misses), and the
 decision-step table under the hashes of all inputs plus the ``spaces``/``ingest``
 settings and the trafficval version (so a changed threshold recomputes).
 The cache lives in ``$TRAFFICVAL_CACHE`` or ``~/.cache/trafficval``; it is safe
 to delete at any time.
 
-Hashing costs time too (SHA-256 runs at ~140 MB/s on a CPU without SHA
-instructions: 3 s for a full export), so
+Hashing costs time too (BLAKE2b, at ~290 MB/s on a 2 GHz core, twice SHA-256 on
+a CPU without SHA instructions, still takes 1.7 s for a full export), so
 
 * the digest of a file is remembered in the cache (``digests.json``) by its
   device, inode, size and modification/change times, as git's index does; an
@@ -39,7 +39,7 @@ import pyarrow as pa
 
 from trafficval import __version__
 from trafficval.artifacts import (
-    file_sha256,
+    file_blake2b,
     provenance,
     read_parquet,
     write_parquet,
@@ -49,7 +49,7 @@ from trafficval.config import Config
 from trafficval.ingest import PARSE_THREADS, IngestError, ReadStats, combine, read_source
 from trafficval.steps import StepStats, decision_steps, decision_steps_by_period, stack_steps
 
-CACHE_FORMAT = 1  # bump when the frame-table layout changes
+CACHE_FORMAT = 2  # bump when the frame-table layout or the content digest changes
 RACY_S = 2.0
 """A file modified less than this many seconds before it was hashed is not remembered."""
 FRAMES_PARQUET: dict[str, Any] = {
@@ -105,7 +105,7 @@ class IngestSummary:
 
 
 class DigestMemo:
-    """SHA-256 of files remembered by (device, inode, size, mtime, ctime) in the cache.
+    """BLAKE2b-256 of files remembered by (device, inode, size, mtime, ctime) in the cache.
 
     ``lookup`` returns a digest only if the file's stat still matches the one it
     was hashed with; ``hash`` computes a digest and remembers it unless the file is
@@ -133,7 +133,7 @@ class DigestMemo:
         key, sig = self._stat(Path(path))
         entry = self._entries.get(key)
         if isinstance(entry, dict) and entry.get("stat") == sig:
-            digest = entry.get("sha256")
+            digest = entry.get("blake2b")
             return digest if isinstance(digest, str) else None
         return None
 
@@ -141,9 +141,9 @@ class DigestMemo:
         p = Path(path)
         start_ns = time.time_ns()
         key, sig = self._stat(p)
-        digest = file_sha256(p)
+        digest = file_blake2b(p)
         if self._stat(p) == (key, sig) and start_ns - sig[1] > RACY_S * 1e9:
-            self._entries[key] = {"stat": sig, "sha256": digest}
+            self._entries[key] = {"stat": sig, "blake2b": digest}
             self._changed = True
         return digest
 
@@ -167,7 +167,7 @@ def _write_frames(
     """
     try:
         d = digest.result() if isinstance(digest, Future) else digest
-        meta = {"read_stats": asdict(stats), "sha256": d}
+        meta = {"read_stats": asdict(stats), "blake2b": d}
         write_parquet(frames, _frames_cache_path(cache_dir, d, location), meta, **FRAMES_PARQUET)
     except (OSError, ValueError, pa.ArrowException) as exc:
         warnings.warn(f"{cache_dir}: could not write a frame-cache entry ({exc})", stacklevel=1)
@@ -194,7 +194,7 @@ def load_frames(
     writer releases the GIL, so it overlaps the decision-step computation).
     """
     p = Path(path)
-    digest = digest or file_sha256(p)
+    digest = digest or file_blake2b(p)
     cached = None
     if cache_dir is not None:
         cached = _frames_cache_path(cache_dir, digest, location)
@@ -226,7 +226,7 @@ def build_steps(
     """Decision-step table of NGSIM files, its metadata and the ingest summary.
 
     This is what ``trafficval ingest`` runs; the returned metadata (config,
-    inputs with their SHA-256, counts, version) is what the output file records.
+    inputs with their BLAKE2b-256, counts, version) is what the output file records.
     With ``out`` the table is also written there (:func:`write_steps`), while the
     cache entries are being written beside it.
     """
@@ -256,7 +256,7 @@ def build_steps(
         futures: list[Future[str]] = []
         for p, d in zip(paths, known, strict=True):
             if d is None:
-                futures.append(hasher.submit(memo.hash if memo is not None else file_sha256, p))
+                futures.append(hasher.submit(memo.hash if memo is not None else file_blake2b, p))
             else:
                 done: Future[str] = Future()
                 done.set_result(d)
@@ -305,7 +305,7 @@ def build_steps(
                 per_file.append(result)
             digests = [f.result() for f in futures]
             summary.files = [
-                {"name": Path(p).name, "sha256": d} for p, d in zip(paths, digests, strict=True)
+                {"name": Path(p).name, "blake2b": d} for p, d in zip(paths, digests, strict=True)
             ]
             steps, step_stats = _steps_of(tables, labels, per_file, config)
             del tables
@@ -341,7 +341,7 @@ def _steps_cache_hit(
 ) -> tuple[pd.DataFrame, dict[str, Any], IngestSummary] | None:
     """The cached step table of these inputs and settings, or None (a damaged one is dropped)."""
     summary.files = [
-        {"name": Path(p).name, "sha256": d} for p, d in zip(paths, digests, strict=True)
+        {"name": Path(p).name, "blake2b": d} for p, d in zip(paths, digests, strict=True)
     ]
     if steps_cache is None or not steps_cache.exists():
         return None

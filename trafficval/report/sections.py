@@ -343,18 +343,21 @@ def provenance(ctx: ReportContext) -> list[Section]:
     if ctx.spaces is not None:
         rows += [(f"spaces.{k}", v) for k, v in config_rows(dataclasses.asdict(ctx.spaces))]
     rows += [(f"report.{k}", v) for k, v in config_rows(ctx.config)]
-    files = [(path, sha) for path, sha in ctx.inputs.items()]
+    files = [(path, "SHA-256", sha) for path, sha in ctx.inputs.items()]
     inputs = m.get("inputs", {})
     if "steps" in inputs:
-        files.append((f"steps: {inputs['steps'].get('path')}", inputs["steps"].get("sha256")))
-        for f in inputs["steps"].get("metadata", {}).get("inputs", []) or []:
-            files.append((f"  NGSIM: {f.get('name')}", f.get("sha256")))
+        st = inputs["steps"]
+        files.append((f"steps: {st.get('path')}", "SHA-256", st.get("sha256")))
+        for f in st.get("metadata", {}).get("inputs", []) or []:
+            algo = "BLAKE2b-256" if "blake2b" in f else "SHA-256"  # older ingests: SHA-256
+            files.append((f"  NGSIM: {f.get('name')}", algo, f.get("blake2b", f.get("sha256"))))
     for p in inputs.get("policies", []):
-        files.append((f"policy: {p.get('path')}", p.get("sha256")))
+        files.append((f"policy: {p.get('path')}", "SHA-256", p.get("sha256")))
     if "truth" in inputs:
-        files.append((f"truth: {inputs['truth'].get('path')}", inputs["truth"].get("sha256")))
+        t = inputs["truth"]
+        files.append((f"truth: {t.get('path')}", "SHA-256", t.get("sha256")))
     if not files:
-        files.append(("(no input files recorded)", ""))
+        files.append(("(no input files recorded)", "", ""))
     tables = [
         TableItem(
             "settings",
@@ -363,7 +366,10 @@ def provenance(ctx: ReportContext) -> list[Section]:
             csv=False,
         ),
         TableItem(
-            "inputs", "Inputs (SHA-256)", pd.DataFrame(files, columns=["file", "sha256"]), csv=False
+            "inputs",
+            "Inputs (content digests)",
+            pd.DataFrame(files, columns=["file", "digest", "hex"]),
+            csv=False,
         ),
     ]
     return [Section("provenance", "Settings, software and inputs", tables=tables)]
