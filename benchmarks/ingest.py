@@ -11,6 +11,10 @@ data.transportation.gov-style CSV copy, then measures in the same run:
 (b) ``trafficval ingest`` end to end to the decision-step table (a fresh cache),
     then again from the cache, each in a subprocess whose peak memory is read.
 
+Each measurement is repeated ``--repeat`` times (default 3), the readers alternating,
+and the medians are reported with the range of the per-round ratios: on a shared
+2-core machine one run of the same command varies by 20 % or more.
+
 Targets: (b)/(a) <= 2.0, cached <= 0.5 x (a), peak memory <= 4 GB.
 """
 
@@ -145,8 +149,17 @@ sys.exit(main(["ingest", *sys.argv[1:]]))
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scale", type=float, default=1.0, help="fraction of the full size")
-    ap.add_argument("--keep", default=None,
-                    help="folder to write the files into (kept; reused if already there)")
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=3,
+        help="rounds (medians are reported; a shared 2-core machine varies ~20%%)",
+    )
+    ap.add_argument(
+        "--keep",
+        default=None,
+        help="folder to write the files into (kept; reused if already there)",
+    )
     args = ap.parse_args()
     folder = Path(args.keep or tempfile.mkdtemp(prefix="tv-bench-"))
     folder.mkdir(parents=True, exist_ok=True)
@@ -164,24 +177,32 @@ def main() -> None:
     sizes = sum(p.stat().st_size for p in paths) / 1e6
     print(f"{rows:,} rows in {len(paths)} whitespace files ({sizes:.0f} MB)\n")
 
-    results = []
     ws = [str(p) for p in paths]
-    for label, files in (("whitespace (3 files)", ws), ("CSV export", [str(csv)])):
-        bare, _ = timed_child([BARE_WS if files is ws else BARE_CSV, *files])
-        cache = folder / f"cache-{'ws' if files is ws else 'csv'}"
-        out = folder / "steps.parquet"
-        common = [*files, "--out", str(out), "--quiet", "--cache-dir", str(cache)]
-        cold, cold_mem = timed_child([INGEST, *common])
-        warm, warm_mem = timed_child([INGEST, *common])
-        results.append((label, bare, cold, warm, max(cold_mem, warm_mem)))
+    inputs = (("whitespace (3 files)", ws, BARE_WS), ("CSV export", [str(csv)], BARE_CSV))
+    runs: dict[str, list[tuple[float, float, float, float]]] = {label: [] for label, *_ in inputs}
+    for r in range(args.repeat):  # rounds alternate the readers: a slow spell hits all
+        for label, files, bare_script in inputs:
+            bare, _ = timed_child([bare_script, *files])
+            cache = folder / f"cache-{r}-{'ws' if files is ws else 'csv'}"
+            out = folder / "steps.parquet"
+            common = [*files, "--out", str(out), "--quiet", "--cache-dir", str(cache)]
+            cold, cold_mem = timed_child([INGEST, *common])
+            warm, warm_mem = timed_child([INGEST, *common])
+            runs[label].append((bare, cold, warm, max(cold_mem, warm_mem)))
+            shutil.rmtree(cache)
 
     head = f"{'input':<22}{'(a) bare s':>11}{'(b) ingest s':>13}{'(b)/(a)':>9}"
-    head += f"{'cached s':>10}{'cached/(a)':>11}{'peak GB':>9}"
+    head += f"{'rounds':>13}{'cached s':>10}{'cached/(a)':>11}{'peak GB':>9}"
+    print(f"medians of {args.repeat} rounds (rounds: the (b)/(a) of each round, min-max)")
     print(head)
     print("-" * len(head))
-    for label, bare, cold, warm, mem in results:
-        print(f"{label:<22}{bare:>11.2f}{cold:>13.2f}{cold / bare:>9.2f}"
-              f"{warm:>10.2f}{warm / bare:>11.2f}{mem:>9.2f}")  # fmt: skip
+    for label, rows in runs.items():
+        a = np.array(rows)
+        bare, cold, warm = (float(np.median(a[:, k])) for k in range(3))
+        each = a[:, 1] / a[:, 0]
+        spread = f"{each.min():.2f}-{each.max():.2f}"
+        print(f"{label:<22}{bare:>11.2f}{cold:>13.2f}{cold / bare:>9.2f}{spread:>13}"
+              f"{warm:>10.2f}{warm / bare:>11.2f}{a[:, 3].max():>9.2f}")  # fmt: skip
     print("\ntargets: (b)/(a) <= 2.0, cached/(a) <= 0.5, peak <= 4 GB")
 
 

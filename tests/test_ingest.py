@@ -290,8 +290,12 @@ def test_second_ingest_of_an_old_file_does_not_hash_it(
 
     _age(txt, 60)
     cache = tmp_path / "cache"
-    first, meta1, s1 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True)
+    first_out = tmp_path / "first.parquet"
+    first, meta1, s1 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True, out=first_out)
     assert s1.cache.startswith("miss")
+    # the step-cache entry is a copy of the output file
+    (entry,) = cache.glob("steps-*.parquet")
+    assert entry.read_bytes() == first_out.read_bytes()
     # the cold run parsed while hashing: the frame entry carries the file's digest
     digest = meta1["inputs"][0]["blake2b"]
     assert list(cache.glob(f"frames-{digest[:32]}-us-101-v*.parquet"))

@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -39,6 +40,7 @@ import pyarrow as pa
 
 from trafficval import __version__
 from trafficval.artifacts import (
+    atomic_path,
     file_blake2b,
     provenance,
     read_parquet,
@@ -173,9 +175,16 @@ def _write_frames(
         warnings.warn(f"{cache_dir}: could not write a frame-cache entry ({exc})", stacklevel=1)
 
 
-def _write_steps_cache(steps: pd.DataFrame, path: Path, meta: dict[str, Any]) -> None:
+def _write_steps_cache(
+    steps: pd.DataFrame, path: Path, meta: dict[str, Any], written: str | Path | None = None
+) -> None:
+    """The step-cache entry: a copy of ``written`` (the same table and metadata) if given."""
     try:
-        write_parquet(steps, path, meta)
+        if written is None:
+            write_parquet(steps, path, meta)
+        else:
+            with atomic_path(path) as tmp:
+                shutil.copyfile(written, tmp)
     except (OSError, ValueError, pa.ArrowException) as exc:
         warnings.warn(f"{path}: could not write the step-cache entry ({exc})", stacklevel=1)
 
@@ -321,10 +330,10 @@ def build_steps(
             summary.wall_time_s = time.perf_counter() - t0
             meta["summary"] = asdict(summary)
             steps_cache = steps_cache_of(digests)
-            if steps_cache is not None:
-                writer.submit(_write_steps_cache, steps, steps_cache, meta)
             if out is not None:
                 write_steps(steps, meta, out)
+            if steps_cache is not None:  # the same bytes: a copy, not a second encoding
+                writer.submit(_write_steps_cache, steps, steps_cache, meta, out)
             if memo is not None:
                 memo.save()
         return steps, meta, summary
