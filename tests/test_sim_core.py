@@ -243,12 +243,19 @@ def test_same_seed_same_run_and_env_b_does_not_depend_on_b() -> None:
 
 
 def test_batched_generator_rows_are_the_generators_own_streams() -> None:
-    bg = BatchedGenerator(spawn_generators(5, 3))
-    draws = [bg.standard_normal((3, 4)), bg.uniform(1.0, 2.0, (3, 4)), bg.random((3,))]
+    """Row b comes from generator b alone: per kind, its buffered blocks in sequence."""
+    bg = BatchedGenerator(spawn_generators(5, 3), block=16)
+    normals = [bg.standard_normal((3, 4)), bg.standard_normal((3, 10, 2))]
+    uniforms = [bg.uniform(1.0, 2.0, (3, 4)), bg.random((3,)), bg.random((3, 20))]
     alone = spawn_generators(5, 3)[2]
-    np.testing.assert_array_equal(draws[0][2], alone.standard_normal(4))
-    np.testing.assert_array_equal(draws[1][2], alone.uniform(1.0, 2.0, 4))
-    assert draws[2][2] == alone.random()
+    block_n = alone.standard_normal(16)  # the first normal block (4 + 20 > 16: a refill)
+    block_n = np.concatenate([block_n, alone.standard_normal(24 - 4 - 0)[: 24 - 16]])
+    np.testing.assert_array_equal(normals[0][2], block_n[:4])
+    np.testing.assert_array_equal(normals[1][2].ravel(), block_n[4:24])
+    block_u = alone.random(16)
+    np.testing.assert_array_equal(uniforms[0][2], 1.0 + (2.0 - 1.0) * block_u[:4])
+    assert uniforms[1][2] == block_u[4]
+    np.testing.assert_array_equal(uniforms[2][2][:11], block_u[5:16])
     with pytest.raises(ValueError):
         bg.random((2, 4))
 

@@ -107,11 +107,21 @@ class BatchedGenerator:
 
     Shared code that takes one generator (``sample_acceleration``, drivers) can then
     serve all environments in one vectorised call while each environment's stream
-    stays its own: row b sees exactly the draws it would see alone.
+    stays its own: row b is drawn from generator b only, so an environment's run does
+    not depend on how many run beside it.
+
+    Draws are buffered: ``random`` and ``standard_normal`` are served from per-env
+    blocks of ``block`` values drawn in one call each (a Generator call costs
+    microseconds whatever its size, and a step needs a few hundred values per env).
+    Within one kind the values are exactly the generator's sequence
+    (``standard_normal(4)`` then ``(3)`` gives the first 7 values of
+    ``standard_normal(7)``); the interleaving of kinds follows the block refills.
     """
 
-    def __init__(self, generators: Sequence[np.random.Generator]) -> None:
+    def __init__(self, generators: Sequence[np.random.Generator], block: int = 8192) -> None:
         self.generators = list(generators)
+        self.block = int(block)
+        self._buf: dict[str, list[Any]] = {}  # kind -> [array (B, k), position]
 
     def _rows(
         self, draw: Callable[[np.random.Generator, tuple[int, ...]], Any], size: Any
@@ -133,17 +143,35 @@ class BatchedGenerator:
             )
         return shape
 
-    def random(self, size: Any = None) -> FloatArray:
-        out = np.empty(self._shape(size))
+    def _refill(self, kind: str, need: int) -> list[Any]:
+        """The buffer of ``kind`` with at least ``need`` unused values per env."""
+        entry = self._buf.get(kind)
+        if entry is not None and entry[0].shape[1] - entry[1] >= need:
+            return entry
+        rest = entry[0][:, entry[1] :] if entry is not None else np.empty((len(self.generators), 0))
+        fresh = np.empty((len(self.generators), max(self.block, need)))
         for b, g in enumerate(self.generators):
-            g.random(out=out[b : b + 1])
-        return out
+            if kind == "random":
+                g.random(out=fresh[b])
+            else:
+                g.standard_normal(out=fresh[b])
+        entry = [np.concatenate([rest, fresh], axis=1), 0]
+        self._buf[kind] = entry
+        return entry
+
+    def _take(self, kind: str, size: Any) -> FloatArray:
+        shape = self._shape(size)
+        m = int(np.prod(shape[1:], dtype=np.int64))
+        entry = self._refill(kind, m)
+        pos = entry[1]
+        entry[1] = pos + m
+        return entry[0][:, pos : pos + m].copy().reshape(shape)
+
+    def random(self, size: Any = None) -> FloatArray:
+        return self._take("random", size)
 
     def standard_normal(self, size: Any = None) -> FloatArray:
-        out = np.empty(self._shape(size))
-        for b, g in enumerate(self.generators):
-            g.standard_normal(out=out[b : b + 1])
-        return out
+        return self._take("normal", size)
 
     def uniform(self, low: Any = 0.0, high: Any = 1.0, size: Any = None) -> FloatArray:
         if np.ndim(low) or np.ndim(high):
@@ -610,7 +638,8 @@ class BatchedSim:
         n_col = collided.sum(axis=1)
         gens = self._generators
         # one uniform per collider from its env's generator (one call per env with
-        # colliders), in vehicle order; lane floor(u * n_lanes) is uniform over the lanes
+        # colliders; unbuffered, as the counts differ between envs), in vehicle order;
+        # lane floor(u * n_lanes) is uniform over the lanes
         u = np.concatenate([gens[b].random(n) for b, n in enumerate(n_col.tolist()) if n])
         want = np.minimum((u * nl).astype(np.int64), nl - 1)
         kernels.replace(

@@ -225,7 +225,7 @@ def ring_scene(
             state[b, i] = st
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
+@nb.njit(cache=True, nogil=True)
 def motion(
     act: np.ndarray,
     normals: np.ndarray,
@@ -269,7 +269,7 @@ def motion(
         accel_params[4],
     )
     span = high - low
-    for b in nb.prange(B):
+    for b in range(B):  # serial: at ~1,500 vehicles threads cost more than they give
         for i in range(N):
             a_id = act[b, i]
             if a_id == _MAINTAIN:
