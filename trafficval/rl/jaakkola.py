@@ -268,9 +268,11 @@ class JaakkolaLearner:
                 raise ValueError(f"{name} must be an integer >= 1, got {val!r}")
         if not _is_real(rebase_threshold) or not 0.0 < float(rebase_threshold) < 1.0:
             raise ValueError(f"rebase_threshold must be in (0, 1), got {rebase_threshold!r}")
+        from trafficval.compiled import PARALLEL_LOCK
         from trafficval.rl import kernels  # numba: imported by learners, not by configs
 
         self._kernels = kernels
+        self._lock = PARALLEL_LOCK
         self.config = config if config is not None else JaakkolaConfig()
         if not isinstance(self.config, JaakkolaConfig):
             raise TypeError(f"config must be a JaakkolaConfig, got {type(self.config).__name__}")
@@ -414,13 +416,14 @@ class JaakkolaLearner:
         self._rsum += rsum
         self._nr += B
         delta = r - self._rsum / self._nr
-        self._n_last = self._kernels.observe_step(
-            np.ascontiguousarray(s, dtype=np.int64),
-            np.ascontiguousarray(a, dtype=np.int64),
-            delta, gamma, self._G, self._W, self._e, self._eps, self._tol,
-            self._val, self._bh, self._k, self._pi, self._legal, self._ep, self._P, self._M,
-            self._avg_sum, self._avg_n, self._last_s, self._last_c, self._last_h,
-        )  # fmt: skip
+        with self._lock:
+            self._n_last = self._kernels.observe_step(
+                np.ascontiguousarray(s, dtype=np.int64),
+                np.ascontiguousarray(a, dtype=np.int64),
+                delta, gamma, self._G, self._W, self._e, self._eps, self._tol,
+                self._val, self._bh, self._k, self._pi, self._legal, self._ep, self._P, self._M,
+                self._avg_sum, self._avg_n, self._last_s, self._last_c, self._last_h,
+            )  # fmt: skip
         G1 = self._G * gamma
         self._G = G1
         self._t = t

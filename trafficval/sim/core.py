@@ -26,10 +26,10 @@ vehicle of every environment:
    gets C = -1 and is then re-placed at the middle of the largest gap of a
    random lane of its environment (of the whole environment if that gap is
    shorter than two vehicle lengths), at the environment's mean speed;
-5. the scene: the neighbours of all B*N vehicles by :func:`trafficval.scene.find_neighbours`
-   on the ring and the state ids by :func:`trafficval.spaces.observe`, the one
-   implementation the NGSIM ingest uses too (after re-placement: it is the state
-   the step leads to);
+5. the scene: the neighbours of all B*N vehicles and their state ids, with the
+   definitions of :func:`trafficval.scene.find_neighbours` and
+   :func:`trafficval.spaces.observe` that the NGSIM ingest uses (after re-placement:
+   it is the state the step leads to);
 6. the reward (:mod:`trafficval.sim.reward`): S from the speed reached at the end
    of the motion against the environment's mean of those speeds (before
    re-placement), D from the front slot of the new state, E from the chosen action.
@@ -38,14 +38,12 @@ Random numbers come from one :class:`numpy.random.Generator` per environment,
 spawned from ``SeedSequence(seed)``; environment ``b`` draws only from its own
 generator, so its trajectory does not depend on how many environments run beside it.
 
-The hot path has no Python loop over vehicles: one stable argsort by (env, lane,
-position) per step serves the collision test (prefix max / suffix min over the
-sorted start positions), the re-placement (gaps per lane) and feeds
-:func:`find_neighbours` with rows already in its sort order, which makes it
-about three times faster than unsorted input (same results, see the tests).
-Python loops remain over environments (one draw call per generator, so the
-streams stay per environment) and over re-placement rounds (the largest number
-of colliders in one environment in that step).
+The hot path has no Python loop over vehicles: each part of a step is one compiled
+kernel (:mod:`trafficval.sim.kernels`: motion and collisions, re-placement, scene,
+reward) that loops over the vehicles of each environment, sorted per (env, lane), and
+the draws come from per-environment buffers (:class:`BatchedGenerator`), so a step is
+a handful of calls. ``tests/numpy_core.py`` keeps the same step written with numpy
+calls over all environments at once; the tests require identical runs from both.
 """
 
 from __future__ import annotations
@@ -674,10 +672,11 @@ class BatchedSim:
             "lane_position": np.empty(shape, np.int64),
             "states": np.empty(shape, np.int64),
         }
-        kernels.ring_scene(
-            self.y, self.v, self.lane, self.sim.n_lanes, self.sim.road_length_m,
-            POSITION_RESOLUTION_M, sp.sight_m, sp.far_m, sp.close_m, sp.stable_mps,
-            sp.lane_position, arrays["index"], arrays["gap_m"], arrays["closing_mps"],
-            arrays["distance"], arrays["motion"], arrays["lane_position"], arrays["states"],
-        )  # fmt: skip
+        with kernels.PARALLEL_LOCK:
+            kernels.ring_scene(
+                self.y, self.v, self.lane, self.sim.n_lanes, self.sim.road_length_m,
+                POSITION_RESOLUTION_M, sp.sight_m, sp.far_m, sp.close_m, sp.stable_mps,
+                sp.lane_position, arrays["index"], arrays["gap_m"], arrays["closing_mps"],
+                arrays["distance"], arrays["motion"], arrays["lane_position"], arrays["states"],
+            )  # fmt: skip
         return Observation(arrays)

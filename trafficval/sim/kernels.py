@@ -13,14 +13,17 @@ Each kernel is the *same definition* as the numpy code it replaces, to the bit:
   ties broken by row) followed by :func:`trafficval.spaces.observe`; the tests compare
   the two on random and tied scenes, so the simulator and the NGSIM ingest still share
   one definition of a neighbour and a state;
-* :func:`move` is lane targets, :func:`trafficval.sim.core.advance` over one step and
-  :func:`trafficval.spaces.classify_action`;
-* :func:`collisions` and :func:`replace` are the collision test and the re-placement
-  documented in :mod:`trafficval.sim.core`, per (env, lane) instead of over one global
-  sort.
+* :func:`motion` is :func:`trafficval.spaces.sample_acceleration` (from the same
+  draws), lane targets, :func:`trafficval.sim.core.advance` over one step,
+  :func:`trafficval.spaces.classify_action` and the collision test; :func:`replace`
+  the re-placement of colliders, both as documented in :mod:`trafficval.sim.core`,
+  per (env, lane) instead of over one global sort;
+* :func:`reward` is :func:`trafficval.sim.reward.reward_terms`, :func:`inverse_cdf`
+  the sampling of :class:`trafficval.sim.core.PolicyDriver`.
 
 Random numbers stay outside: the caller draws them from the per-environment
-generators (so the streams are the numpy core's), the kernels only consume them.
+generators (:class:`trafficval.sim.core.BatchedGenerator`), the kernels only consume
+them, so ``tests/numpy_core.py`` given the same draws gives the same run.
 No kernel uses ``fastmath``, so every float operation is the IEEE one numpy does.
 """
 
@@ -29,6 +32,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from trafficval.compiled import PARALLEL_LOCK
 from trafficval.spaces import Action, Distance, LanePosition, Motion
 
 _CLOSE, _NOMINAL, _FAR = int(Distance.CLOSE), int(Distance.NOMINAL), int(Distance.FAR)
@@ -47,10 +51,12 @@ _HACC, _HDEC = int(Action.HARD_ACCELERATE), int(Action.HARD_DECELERATE)
 _LEFT, _RIGHT = int(Action.MOVE_LEFT), int(Action.MOVE_RIGHT)
 _DIGIT = 9
 _BASE = 9**5
+
 # (lane offset, ahead?) of the slots in Slot order: front, front-left, front-right,
 # rear-left, rear-right (scene._SLOT_GEOMETRY)
 _OFFSETS = np.array([0, -1, 1, -1, 1], dtype=np.int64)
 _AHEAD = np.array([True, True, True, False, False])
+__all__ = ["PARALLEL_LOCK", "inverse_cdf", "motion", "replace", "reward", "ring_scene"]
 
 
 @nb.njit(cache=True, nogil=True)
