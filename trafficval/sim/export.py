@@ -64,6 +64,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
+import pyarrow as pa
+import pyarrow.csv as pacsv
 
 from trafficval.artifacts import atomic_path, provenance, write_text_atomic
 from trafficval.config import FEET_TO_M, FRAME_S
@@ -84,12 +86,22 @@ NO_HEADWAY_S = 9999.99
 # Positions and speeds carry 1e-9 ft (3e-10 m): the ingest then sees the simulator's
 # gaps and speed differences to ~1e-10, so a class flips at a threshold only for a
 # value within that of it (6 decimals, 3e-7 m, did flip 2 of 146,000 states).
-_FMT = " ".join(
-    ["%d"] * 4
-    + ["%.9f"] * 4
-    + ["%.4f", "%.4f", "%d", "%.9f", "%.9f", "%d", "%d", "%d"]
-    + ["%.9f", "%.4f"]
-)
+# decimals of the 18 FHWA columns as written (None: an integer column); the writer
+# prints each rounded value in its shortest round-trip form (Arrow's CSV writer)
+_DECIMALS: tuple[int | None, ...] = (
+    None, None, None, None, 9, 9, 9, 9, 4, 4, None, 9, 9, None, None, None, 9, 4,
+)  # fmt: skip
+_WRITE_OPTIONS = pacsv.WriteOptions(include_header=False, delimiter=" ", quoting_style="none")
+
+
+def _write_rows(fh: Any, rows: FloatArray) -> None:
+    """Rows (n x 18 floats) as FHWA whitespace lines, in one vectorised Arrow call."""
+    cols = []
+    for k, dec in enumerate(_DECIMALS):
+        c = rows[:, k]
+        cols.append(pa.array(c.astype(np.int64) if dec is None else np.round(c, dec)))
+    table = pa.Table.from_arrays(cols, names=[f"c{k}" for k in range(len(cols))])
+    pacsv.write_csv(table, fh, write_options=_WRITE_OPTIONS)
 
 
 @dataclass
@@ -279,7 +291,7 @@ def write_ngsim(
     )
     ghost_next = GHOST_ID_BASE
     chunk_steps = max(1, chunk_rows // (step_frames * B * N))  # bounded memory
-    with atomic_path(out) as tmp, open(tmp, "w", encoding="ascii", newline="\n") as fh:
+    with atomic_path(out) as tmp, open(tmp, "wb") as fh:
         for k0 in range(0, T + 1, chunk_steps):
             k1 = min(k0 + chunk_steps, T + 1)
             rows, ghost_next = _chunk_rows(
@@ -298,8 +310,7 @@ def write_ngsim(
                 drop_collision_frame=collider_ids == "keep",
             )
             if rows.size:
-                fh.write("\n".join(_FMT % tuple(r) for r in rows.tolist()))
-                fh.write("\n")
+                _write_rows(fh, rows)
             summary.rows += rows.shape[0]
             if on_chunk is not None:
                 on_chunk(k1 - k0)
