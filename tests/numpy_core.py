@@ -9,6 +9,7 @@ Same seed, same random draws: the tests require bit-identical trajectories.
 
 from __future__ import annotations
 
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -20,6 +21,15 @@ from trafficval.spaces import Action, classify_action, observe, sample_accelerat
 
 
 class NumpyBatchedSim(BatchedSim):
+    @cached_property
+    def _env_of_row(self) -> IntArray:
+        return np.repeat(np.arange(self.n_envs, dtype=np.int64), self.n_vehicles)
+
+    @cached_property
+    def _seg_base(self) -> IntArray:
+        """(env, lane 1) segment code of each vehicle: the base of the global sort key."""
+        return self._env_of_row.reshape(self.n_envs, self.n_vehicles) * self.sim.n_lanes
+
     def _order(self, y: FloatArray, lane: IntArray) -> IntArray:
         key = (self._seg_base + (lane - 1)) * (2.0 * self.sim.road_length_m) + y
         return np.argsort(key, axis=None, kind="stable")

@@ -31,8 +31,8 @@ FloatArray = npt.NDArray[np.float64]
 
 POSITION_RESOLUTION_M = 1e-4  # positions equal to 0.1 mm are ties (NGSIM gives 0.001 ft)
 
-# (slot, lane offset, ahead?) in Slot order
-_SLOT_GEOMETRY: tuple[tuple[Slot, int, bool], ...] = (
+# (slot, lane offset, ahead?) in Slot order; the simulator's kernel reads it too
+SLOT_GEOMETRY: tuple[tuple[Slot, int, bool], ...] = (
     (Slot.FRONT, 0, True),
     (Slot.FRONT_LEFT, -1, True),
     (Slot.FRONT_RIGHT, +1, True),
@@ -142,7 +142,7 @@ def find_neighbours(
 
     qi = np.flatnonzero(q)
     q_ticks = np.round(y_q[qi] / POSITION_RESOLUTION_M).astype(np.int64) - t0 + 1
-    for slot, offset, ahead in _SLOT_GEOMETRY:
+    for slot, offset, ahead in SLOT_GEOMETRY:
         code = lane_code(g[qi], ln[qi] + offset)
         probe = code * span + q_ticks
         if ahead:

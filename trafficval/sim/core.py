@@ -420,8 +420,6 @@ class BatchedSim:
         level_of = np.array([d.level for d in self.drivers] + [external_level], dtype=np.int64)
         self.levels: IntArray = level_of[asg]  # the truth: vehicle -> driver level
         self.state_space = StateSpace(self.spaces)
-        self._env_of_row = np.repeat(np.arange(self.n_envs, dtype=np.int64), self.n_vehicles)
-        self._seg_base = self._env_of_row.reshape(shape) * self.sim.n_lanes
         self.t = 0
         self.y: FloatArray = np.zeros(shape)
         self.v: FloatArray = np.zeros(shape)

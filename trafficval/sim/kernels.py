@@ -33,6 +33,7 @@ import numba as nb
 import numpy as np
 
 from trafficval.compiled import PARALLEL_LOCK
+from trafficval.scene import SLOT_GEOMETRY
 from trafficval.spaces import Action, Distance, LanePosition, Motion
 
 _CLOSE, _NOMINAL, _FAR = int(Distance.CLOSE), int(Distance.NOMINAL), int(Distance.FAR)
@@ -52,10 +53,9 @@ _LEFT, _RIGHT = int(Action.MOVE_LEFT), int(Action.MOVE_RIGHT)
 _DIGIT = 9
 _BASE = 9**5
 
-# (lane offset, ahead?) of the slots in Slot order: front, front-left, front-right,
-# rear-left, rear-right (scene._SLOT_GEOMETRY)
-_OFFSETS = np.array([0, -1, 1, -1, 1], dtype=np.int64)
-_AHEAD = np.array([True, True, True, False, False])
+# (lane offset, ahead?) of the slots in Slot order, from the scene's own geometry
+_OFFSETS = np.array([offset for _, offset, _ in SLOT_GEOMETRY], dtype=np.int64)
+_AHEAD = np.array([ahead for _, _, ahead in SLOT_GEOMETRY])
 __all__ = ["PARALLEL_LOCK", "inverse_cdf", "motion", "replace", "reward", "ring_scene"]
 
 
@@ -138,7 +138,6 @@ def ring_scene(
             rows[lo:hi] = srt
             base = 3 * lo
             for copy in range(3):
-                shift = (copy - 1) * ring_m
                 for j in range(k):
                     r = srt[j]
                     p = base + copy * k + j
@@ -146,7 +145,7 @@ def ring_scene(
                         cy[p] = yq[r]
                         ct[p] = tick[r]
                     else:
-                        yy = yq[r] + shift if copy == 2 else yq[r] - ring_m
+                        yy = yq[r] + ring_m if copy == 2 else yq[r] - ring_m
                         cy[p] = yy
                         ct[p] = np.int64(np.rint(yy / res_m))
                     cr[p] = r
