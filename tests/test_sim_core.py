@@ -248,8 +248,9 @@ def test_batched_generator_rows_are_the_generators_own_streams() -> None:
     normals = [bg.standard_normal((3, 4)), bg.standard_normal((3, 10, 2))]
     uniforms = [bg.uniform(1.0, 2.0, (3, 4)), bg.random((3,)), bg.random((3, 20))]
     alone = spawn_generators(5, 3)[2]
-    block_n = alone.standard_normal(16)  # the first normal block (4 + 20 > 16: a refill)
-    block_n = np.concatenate([block_n, alone.standard_normal(24 - 4 - 0)[: 24 - 16]])
+    # normals: a first block of 16; the second take (20) exceeds the 12 left, so a refill
+    # of max(16, 20) = 20 values follows, of which the first 8 are used
+    block_n = np.concatenate([alone.standard_normal(16), alone.standard_normal(20)[:8]])
     np.testing.assert_array_equal(normals[0][2], block_n[:4])
     np.testing.assert_array_equal(normals[1][2].ravel(), block_n[4:24])
     block_u = alone.random(16)

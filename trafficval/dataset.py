@@ -272,7 +272,8 @@ def build_steps(
                 futures.append(done)
         if not speculate:
             digests = [f.result() for f in futures]
-            cached = _steps_cache_hit(steps_cache_of(digests), summary, digests, paths, t0)
+            summary.files = _inputs(paths, digests)
+            cached = _steps_cache_hit(steps_cache_of(digests), summary, t0)
             if cached is not None:
                 if out is not None:
                     write_steps(cached[0], cached[1], out)
@@ -313,9 +314,7 @@ def build_steps(
                 stats.add(st)
                 per_file.append(result)
             digests = [f.result() for f in futures]
-            summary.files = [
-                {"name": Path(p).name, "blake2b": d} for p, d in zip(paths, digests, strict=True)
-            ]
+            summary.files = _inputs(paths, digests)
             steps, step_stats = _steps_of(tables, labels, per_file, config)
             del tables
             _fill(summary, stats, step_stats)
@@ -341,17 +340,15 @@ def build_steps(
         hasher.shutdown(wait=True)
 
 
+def _inputs(paths: Sequence[str | Path], digests: Sequence[str]) -> list[dict[str, str]]:
+    """The inputs as the summary and the provenance record them."""
+    return [{"name": Path(p).name, "blake2b": d} for p, d in zip(paths, digests, strict=True)]
+
+
 def _steps_cache_hit(
-    steps_cache: Path | None,
-    summary: IngestSummary,
-    digests: list[str],
-    paths: Sequence[str | Path],
-    t0: float,
+    steps_cache: Path | None, summary: IngestSummary, t0: float
 ) -> tuple[pd.DataFrame, dict[str, Any], IngestSummary] | None:
     """The cached step table of these inputs and settings, or None (a damaged one is dropped)."""
-    summary.files = [
-        {"name": Path(p).name, "blake2b": d} for p, d in zip(paths, digests, strict=True)
-    ]
     if steps_cache is None or not steps_cache.exists():
         return None
     try:
@@ -391,12 +388,15 @@ def _fill(summary: IngestSummary, rs: ReadStats, step_stats: list[StepStats]) ->
     summary.rows_other_locations = rs.rows_other_locations
     summary.v_acc_clipped = rs.v_acc_clipped
     summary.frame_gaps = rs.frame_gaps
-    summary.frame_rows = sum(s.frame_rows for s in step_stats)
-    summary.vehicles = sum(s.vehicles for s in step_stats)
-    summary.frames = sum(s.frames for s in step_stats)
-    summary.decision_steps = sum(s.decision_steps for s in step_stats)
-    summary.drivers = sum(s.drivers for s in step_stats)
-    summary.excluded = {k: sum(s.excluded[k] for s in step_stats) for k in step_stats[0].excluded}
+    total = StepStats()
+    for st in step_stats:
+        total.add(st)
+    summary.frame_rows = total.frame_rows
+    summary.vehicles = total.vehicles
+    summary.frames = total.frames
+    summary.decision_steps = total.decision_steps
+    summary.drivers = total.drivers
+    summary.excluded = total.excluded
 
 
 def write_steps(steps: pd.DataFrame, meta: dict[str, Any], out: str | Path) -> None:

@@ -57,6 +57,16 @@ class StepStats:
     frame_rows: int = 0
     excluded: dict[str, int] = field(default_factory=lambda: dict.fromkeys(EXCLUSION_REASONS, 0))
 
+    def add(self, other: StepStats) -> None:
+        """Add the counts of another table's steps (periods and files are disjoint)."""
+        self.decision_steps += other.decision_steps
+        self.drivers += other.drivers
+        self.vehicles += other.vehicles
+        self.frames += other.frames
+        self.frame_rows += other.frame_rows
+        for k, v in other.excluded.items():
+            self.excluded[k] += v
+
 
 def _codes(column: pd.Series) -> tuple[np.ndarray, pd.Index]:
     """Codes of a column against its sorted distinct values (``pd.factorize(sort=True)``).
@@ -218,11 +228,5 @@ def decision_steps_by_period(
     results = list(executor.map(lambda f: decision_steps(f, config), blocks))
     stats = StepStats()
     for _, st in results:
-        stats.decision_steps += st.decision_steps
-        stats.drivers += st.drivers
-        stats.vehicles += st.vehicles
-        stats.frames += st.frames
-        stats.frame_rows += st.frame_rows
-        for k, v in st.excluded.items():
-            stats.excluded[k] += v
+        stats.add(st)
     return stack_steps([r[0] for r in results]), stats
