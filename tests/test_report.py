@@ -146,6 +146,10 @@ def test_html_is_self_contained(report_dir: Path, results: tuple[Path, Path]) ->
     assert "script" not in page.tags and "link" not in page.tags
     _, meta = read_results(results[0])
     assert meta["inputs"]["steps"]["sha256"] in text  # the inputs' hashes are shown
+    for pol in meta["inputs"]["policies"]:  # from the results' own record of its inputs
+        assert pol["sha256"] in text
+    for src in meta["inputs"]["steps"].get("metadata", {}).get("inputs", []):
+        assert src.get("blake2b", src.get("sha256")) in text  # the NGSIM files behind
     assert meta["trafficval_version"] in text and "floor_driver" in text
 
 

@@ -327,14 +327,14 @@ def provenance(ctx: ReportContext) -> list[Section]:
         ),
     ]
     rows += [(f"validate.{k}", v) for k, v in config_rows(_vcfg(ctx))]
-    for m in ctx.meta.get("models", []):
-        md = m.get("metadata", {}) or {}
+    for model in ctx.meta.get("models", []):
+        md = model.get("metadata", {}) or {}
         seed = md.get("seed", md.get("synth", {}).get("seed") if md.get("synth") else None)
         if seed is None and not md:
             continue
         rows.append(
             (
-                f"model {m.get('name')}",
+                f"model {model.get('name')}",
                 f"{md.get('kind', 'policy')}; seed {seed if seed is not None else '-'}; "
                 f"trafficval {md.get('trafficval_version', '?')}; "
                 f"settings digest {md.get('config_digest', '-')}",
