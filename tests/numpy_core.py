@@ -15,7 +15,15 @@ from typing import Any
 import numpy as np
 
 from trafficval.scene import find_neighbours
-from trafficval.sim.core import BatchedSim, BoolArray, FloatArray, IntArray, Observation, advance
+from trafficval.sim.core import (
+    BatchedSim,
+    BoolArray,
+    FloatArray,
+    IntArray,
+    Observation,
+    StepParts,
+    advance,
+)
 from trafficval.sim.reward import RewardTerms, reward_terms
 from trafficval.spaces import Action, classify_action, observe, sample_acceleration
 
@@ -106,9 +114,8 @@ class NumpyBatchedSim(BatchedSim):
         cb, ci = np.nonzero(collided)
         r_in_env = np.arange(cb.size) - (np.cumsum(n_col) - n_col)[cb]
         drawn = {
-            b: np.minimum((self._generators[b].random(n) * nl).astype(np.int64), nl - 1)
-            for b, n in enumerate(n_col.tolist())
-            if n
+            b: np.minimum((u * nl).astype(np.int64), nl - 1)
+            for b, u in enumerate(self._brng.random_ragged(n_col))
         }
         for r in range(int(n_col.max())):
             sel = r_in_env == r
@@ -131,10 +138,25 @@ class NumpyBatchedSim(BatchedSim):
             fill[eb, li] += 1
 
     def _reward(
-        self, collided: BoolArray, v1: FloatArray, vbar: FloatArray, act: IntArray
+        self, collided: BoolArray, v1: FloatArray, vbar: FloatArray, act: IntArray, obs: Observation
     ) -> RewardTerms:
-        front = self.observation.front_distance
+        front = obs.front_distance
         return reward_terms(collided, v1, vbar[:, None], front, act, self.reward_config)
+
+    def _advance(self, actions: Any, external: Any) -> StepParts:
+        act = self.choose(self.given_actions(actions, external))
+        accel, lane1, blocked, _disp, v1, clamped, y1, observed, collided = self._motion(act)
+        vbar = np.cumsum(v1, axis=1)[:, -1] / self.n_vehicles  # summed in vehicle order
+        y_new, v_new, lane_new = y1.copy(), v1.copy(), lane1.copy()
+        if collided.any():
+            self._replace(collided, y_new, v_new, lane_new, vbar)
+        self.y, self.v, self.lane = y_new, v_new, lane_new  # the scene of the new state
+        obs = self._observe()
+        return StepParts(
+            actions=act, accel=accel, lane_end=lane1, blocked=blocked, v_end=v1,
+            clamped=clamped, observed=observed, collided=collided, y=y_new, v=v_new,
+            lane=lane_new, observation=obs, terms=self._reward(collided, v1, vbar, act, obs),
+        )  # fmt: skip
 
     def _observe(self) -> Observation:
         order = self._order(self.y, self.lane)

@@ -243,22 +243,36 @@ def test_same_seed_same_run_and_env_b_does_not_depend_on_b() -> None:
 
 
 def test_batched_generator_rows_are_the_generators_own_streams() -> None:
-    """Row b comes from generator b alone: per kind, its buffered blocks in sequence."""
+    """Row b of a kind is the sequence of env b's child stream of that kind, however the
+    takes are cut, interleaved and refilled; ragged takes keep every env's own sequence."""
     bg = BatchedGenerator(spawn_generators(5, 3), block=16)
     normals = [bg.standard_normal((3, 4)), bg.standard_normal((3, 10, 2))]
     uniforms = [bg.uniform(1.0, 2.0, (3, 4)), bg.random((3,)), bg.random((3, 20))]
-    alone = spawn_generators(5, 3)[2]
-    # normals: a first block of 16; the second take (20) exceeds the 12 left, so a refill
-    # of max(16, 20) = 20 values follows, of which the first 8 are used
-    block_n = np.concatenate([alone.standard_normal(16), alone.standard_normal(20)[:8]])
-    np.testing.assert_array_equal(normals[0][2], block_n[:4])
-    np.testing.assert_array_equal(normals[1][2].ravel(), block_n[4:24])
-    block_u = alone.random(16)
-    np.testing.assert_array_equal(uniforms[0][2], 1.0 + (2.0 - 1.0) * block_u[:4])
-    assert uniforms[1][2] == block_u[4]
-    np.testing.assert_array_equal(uniforms[2][2][:11], block_u[5:16])
+    ragged = bg.random_ragged([0, 30, 2])  # env 1 refills alone
+    after = bg.random((3, 3))
+    # the parent generator's own stream is untouched by the children
+    parent = spawn_generators(5, 3)[2]
+    first = parent.random(4)
+    kid_u, kid_n = spawn_generators(5, 3)[2].spawn(2)
+    np.testing.assert_array_equal(bg.generators[2].random(4), first)
+    seq_n = kid_n.standard_normal(24)
+    np.testing.assert_array_equal(normals[0][2], seq_n[:4])
+    np.testing.assert_array_equal(normals[1][2].ravel(), seq_n[4:24])
+    seq_u = kid_u.random(30)
+    np.testing.assert_array_equal(uniforms[0][2], 1.0 + (2.0 - 1.0) * seq_u[:4])
+    assert uniforms[1][2] == seq_u[4]
+    np.testing.assert_array_equal(uniforms[2][2], seq_u[5:25])
+    np.testing.assert_array_equal(ragged[2], seq_u[25:27])
+    np.testing.assert_array_equal(after[2], seq_u[27:30])
+    kid_u1 = spawn_generators(5, 3)[1].spawn(2)[0]
+    seq_u1 = kid_u1.random(58)
+    np.testing.assert_array_equal(ragged[1], seq_u1[25:55])
+    np.testing.assert_array_equal(after[1], seq_u1[55:58])
+    assert ragged[0].size == 0
     with pytest.raises(ValueError):
         bg.random((2, 4))
+    with pytest.raises(ValueError):
+        bg.random_ragged([1, -1, 0])
 
 
 def test_sorted_rows_give_the_shared_neighbour_search_results() -> None:

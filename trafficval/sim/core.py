@@ -48,7 +48,7 @@ calls over all environments at once; the tests require identical runs from both.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -59,9 +59,9 @@ from trafficval.config import RewardConfig, SimConfig, SpacesConfig
 from trafficval.policy import Policy
 from trafficval.scene import POSITION_RESOLUTION_M
 from trafficval.sim import kernels
-from trafficval.sim.level0 import Level0Driver
+from trafficval.sim.level0 import Level0Driver, level0_table
 from trafficval.sim.reward import EFFORT, RewardTerms
-from trafficval.spaces import N_SLOTS, Action, Slot, StateSpace
+from trafficval.spaces import N_ACTIONS, N_SLOTS, Action, Slot, StateSpace
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
@@ -100,35 +100,45 @@ def spawn_generators(
     return [np.random.default_rng(child) for child in ss.spawn(n)]
 
 
+class _Stream:
+    """One kind of draws of every env: ``buf[b, pos[b]:end[b]]`` are env b's unused values."""
+
+    def __init__(self, generators: list[np.random.Generator], normal: bool) -> None:
+        self.generators = generators
+        self.normal = normal
+        n = len(generators)
+        self.buf: FloatArray = np.empty((n, 0))
+        self.pos: IntArray = np.zeros(n, dtype=np.int64)
+        self.end: IntArray = np.zeros(n, dtype=np.int64)
+
+
 class BatchedGenerator:
-    """A :class:`RandomSource` whose draws of shape ``(B, ...)`` take row b from generator b.
+    """A :class:`RandomSource` whose draws of shape ``(B, ...)`` take row b from env b's streams.
 
     Shared code that takes one generator (``sample_acceleration``, drivers) can then
-    serve all environments in one vectorised call while each environment's stream
-    stays its own: row b is drawn from generator b only, so an environment's run does
-    not depend on how many run beside it.
+    serve all environments in one vectorised call while each environment's streams
+    stay its own: row b is drawn from env b's generators only, so an environment's run
+    does not depend on how many run beside it.
 
-    Draws are buffered: ``random`` and ``standard_normal`` are served from per-env
-    blocks of ``block`` values drawn in one call each (a Generator call costs
-    microseconds whatever its size, and a step needs a few hundred values per env).
-    Within one kind the values are exactly the generator's sequence
-    (``standard_normal(4)`` then ``(3)`` gives the first 7 values of
-    ``standard_normal(7)``); the interleaving of kinds follows the block refills.
+    Each kind of draw (``random``, ``standard_normal``) of env b has its own generator,
+    a child of env b's generator (:meth:`numpy.random.Generator.spawn`; the parent's own
+    stream is untouched), and is served from a buffer filled ``block`` values at a time
+    (a Generator call costs microseconds whatever its size). Per kind and env the values
+    are then exactly that child's sequence, however the takes are cut and whenever the
+    buffers refill: ``standard_normal(4)`` then ``(3)`` gives the first 7 values of
+    ``standard_normal(7)``. Positions are per env, so envs may take different numbers
+    of values (:meth:`random_ragged`), and compiled kernels consume the buffers directly
+    (:meth:`reserve`).
     """
 
     def __init__(self, generators: Sequence[np.random.Generator], block: int = 8192) -> None:
         self.generators = list(generators)
         self.block = int(block)
-        self._buf: dict[str, list[Any]] = {}  # kind -> [array (B, k), position]
-
-    def _rows(
-        self, draw: Callable[[np.random.Generator, tuple[int, ...]], Any], size: Any
-    ) -> FloatArray:
-        shape = self._shape(size)
-        out = np.empty(shape)
-        for b, g in enumerate(self.generators):
-            out[b] = draw(g, shape[1:])
-        return out
+        kids = [g.spawn(2) for g in self.generators]
+        self._streams = {
+            "random": _Stream([k[0] for k in kids], normal=False),
+            "normal": _Stream([k[1] for k in kids], normal=True),
+        }
 
     def _shape(self, size: Any) -> tuple[int, ...]:
         if isinstance(size, (int, np.integer)):
@@ -141,29 +151,43 @@ class BatchedGenerator:
             )
         return shape
 
-    def _refill(self, kind: str, need: int) -> list[Any]:
-        """The buffer of ``kind`` with at least ``need`` unused values per env."""
-        entry = self._buf.get(kind)
-        if entry is not None and entry[0].shape[1] - entry[1] >= need:
-            return entry
-        rest = entry[0][:, entry[1] :] if entry is not None else np.empty((len(self.generators), 0))
-        fresh = np.empty((len(self.generators), max(self.block, need)))
-        for b, g in enumerate(self.generators):
-            if kind == "random":
-                g.random(out=fresh[b])
-            else:
-                g.standard_normal(out=fresh[b])
-        entry = [np.concatenate([rest, fresh], axis=1), 0]
-        self._buf[kind] = entry
-        return entry
+    def reserve(self, kind: str, need: int) -> tuple[FloatArray, IntArray]:
+        """``(buf, pos)`` of ``kind`` ("random" or "normal") with >= ``need`` unused values
+        per env at ``buf[b, pos[b]:]``; a consumer advances ``pos`` (in place) by what it used.
+
+        Envs with fewer left get ``max(block, need)`` fresh values from their generator
+        after their unused ones; the others keep theirs (shifted to the row's start).
+        """
+        st = self._streams[kind]
+        left = st.end - st.pos
+        if left.size == 0 or left.min() >= need:
+            return st.buf, st.pos
+        short = left < need
+        fresh = max(self.block, int(need))
+        new_end = np.where(short, left + fresh, left)
+        buf = np.empty((len(self.generators), int(new_end.max())))
+        for b, g in enumerate(st.generators):  # per env, once per block
+            n_left = int(left[b])
+            buf[b, :n_left] = st.buf[b, st.pos[b] : st.end[b]]
+            if short[b]:
+                out = buf[b, n_left : n_left + fresh]
+                if st.normal:
+                    g.standard_normal(out=out)
+                else:
+                    g.random(out=out)
+        st.buf = buf
+        st.pos[:] = 0  # in place: kernels hold this array
+        st.end[:] = new_end
+        return st.buf, st.pos
 
     def _take(self, kind: str, size: Any) -> FloatArray:
         shape = self._shape(size)
         m = int(np.prod(shape[1:], dtype=np.int64))
-        entry = self._refill(kind, m)
-        pos = entry[1]
-        entry[1] = pos + m
-        return entry[0][:, pos : pos + m].copy().reshape(shape)
+        buf, pos = self.reserve(kind, m)
+        rows = np.arange(len(self.generators))[:, None]
+        out = buf[rows, pos[:, None] + np.arange(m)]
+        pos += m
+        return out.reshape(shape)
 
     def random(self, size: Any = None) -> FloatArray:
         return self._take("random", size)
@@ -171,9 +195,19 @@ class BatchedGenerator:
     def standard_normal(self, size: Any = None) -> FloatArray:
         return self._take("normal", size)
 
+    def random_ragged(self, counts: npt.ArrayLike) -> list[FloatArray]:
+        """``counts[b]`` uniforms of env b each (e.g. one per collider of the env)."""
+        c = np.asarray(counts, dtype=np.int64)
+        if c.shape != (len(self.generators),) or (c.size and c.min() < 0):
+            raise ValueError(f"counts must be {len(self.generators)} non-negative integers")
+        buf, pos = self.reserve("random", int(c.max(initial=0)))
+        out = [buf[b, pos[b] : pos[b] + n].copy() for b, n in enumerate(c.tolist())]
+        pos += c
+        return out
+
     def uniform(self, low: Any = 0.0, high: Any = 1.0, size: Any = None) -> FloatArray:
         if np.ndim(low) or np.ndim(high):
-            return self._rows(lambda g, s: g.uniform(low, high, s), size)
+            raise ValueError("BatchedGenerator.uniform takes scalar bounds")
         # Generator.uniform is low + (high - low) * (the draw of random()): same values
         out = self.random(size)
         out *= float(high) - float(low)
@@ -420,6 +454,14 @@ class BatchedSim:
         level_of = np.array([d.level for d in self.drivers] + [external_level], dtype=np.int64)
         self.levels: IntArray = level_of[asg]  # the truth: vehicle -> driver level
         self.state_space = StateSpace(self.spaces)
+        # a driver acts (and draws) in a step iff some vehicle is assigned to it
+        self._assigned = [bool(np.any(asg == k)) for k in range(len(self.drivers))]
+        self._compiled = _compiled_drivers(self.drivers, self._assigned, self.state_space.size)
+        self._fp = step_parameters(self.sim, self.spaces, self.reward_config)
+        self._given = np.full(shape, -1, dtype=np.int64)
+        ext_cols = np.nonzero(self.external)[1]
+        self._ext_cols = ext_cols.reshape(self.n_envs, -1) if self._ext_uniform else None
+        self._no_external = np.zeros((self.n_envs, 0), dtype=np.int64)
         self.t = 0
         self.y: FloatArray = np.zeros(shape)
         self.v: FloatArray = np.zeros(shape)
@@ -500,36 +542,52 @@ class BatchedSim:
         return y, v, lane
 
     # ------------------------------------------------------------------ stepping
-    def choose(
+    def given_actions(
         self, actions: npt.ArrayLike | None = None, external: npt.ArrayLike | None = None
     ) -> IntArray:
-        """Actions of every vehicle: given ones (>= 0) win, the rest from the drivers.
+        """The imposed actions of a step, (B, N), -1 where the vehicle's driver acts.
 
-        Each driver acts on the states of all B x N vehicles and its actions are
-        kept where it is assigned: a driver's random draws per step then do not
-        depend on the assignment, and a gather over all vehicles costs little.
+        ``actions`` (B, N): entries >= 0 are imposed; ``external`` (B, k): the actions of
+        the k :data:`EXTERNAL` vehicles of each env, in column order. Validated here.
         """
         shape = (self.n_envs, self.n_vehicles)
-        given = np.full(shape, -1, np.int64) if actions is None else np.array(actions, np.int64)
-        if given.shape != shape:
-            raise ValueError(f"actions must have shape {shape}, got {given.shape}")
+        if actions is None:
+            given = self._given.copy()
+        else:
+            given = np.array(actions, dtype=np.int64)
+            if given.shape != shape:
+                raise ValueError(f"actions must have shape {shape}, got {given.shape}")
         if external is not None:
-            ext = np.asarray(external, dtype=np.int64)
-            if not self._ext_uniform:
+            if self._ext_cols is None:
                 raise ValueError("external= needs the same number of external vehicles per env")
-            given[self.external] = ext.reshape(self.n_envs, -1).ravel()
+            ext = np.asarray(external, dtype=np.int64)
+            if ext.size != self._ext_cols.size:
+                raise ValueError(
+                    f"external must hold {self._ext_cols.shape[1]} actions per env, "
+                    f"got shape {ext.shape}"
+                )
+            np.put_along_axis(given, self._ext_cols, ext.reshape(self._ext_cols.shape), axis=1)
         if given.max(initial=0) >= len(Action):
             raise ValueError(f"action ids must be in 0..{len(Action) - 1}")
-        missing = self.external & (given < 0)
-        if missing.any():
-            raise ValueError(f"{int(missing.sum())} external vehicles were given no action")
+        if (given[self.external] < 0).any():
+            raise ValueError("external vehicles were given no action")
+        return given
+
+    def choose(self, given: IntArray) -> IntArray:
+        """Actions of every vehicle: the given ones (>= 0), the rest from the drivers.
+
+        Every driver assigned to some vehicle acts on the states of all B x N vehicles
+        and its actions are kept where it is assigned: a driver's random draws per step
+        then depend neither on the assignment within the envs nor on the given actions.
+        This is the definition the compiled step follows, and the path of drivers it
+        cannot compile (anything but the level-0 rule and tabular policies).
+        """
         out = given
         todo = given < 0
         states = self.observation.states
         for k, driver in enumerate(self.drivers):
-            mask = todo & (self.assignment == k)
-            if mask.any():
-                out = np.where(mask, driver.act(states, self._brng), out)
+            if self._assigned[k]:
+                out = np.where(todo & (self.assignment == k), driver.act(states, self._brng), out)
         return out
 
     def step(
@@ -546,135 +604,191 @@ class BatchedSim:
             (e.g. the learner's action as ``a[:, None]``).
         """
         obs0 = self.observation
-        act = self.choose(actions, external)
         y0, v0, lane0 = self.y, self.v, self.lane
-        accel, lane1, blocked, _disp, v1, clamped, y1, observed, collided = self._motion(act)
-        vbar = v1.mean(axis=1, keepdims=True)
-        y_new, v_new, lane_new = y1, v1, lane1
-        if collided.any():
-            y_new, v_new, lane_new = y1.copy(), v1.copy(), lane1.copy()
-            self._replace(collided, y_new, v_new, lane_new, vbar[:, 0])
-        self.y, self.v, self.lane = y_new, v_new, lane_new
-        self.observation = self._observe()
-        terms = self._reward(collided, v1, vbar[:, 0], act)
+        parts = self._advance(actions, external)
+        self.y, self.v, self.lane = parts.y, parts.v, parts.lane
+        self.observation = parts.observation
         self.t += 1
         return StepResult(
             states=obs0.states,
-            actions=act,
-            observed_actions=observed,
-            accel_mps2=accel,
+            actions=parts.actions,
+            observed_actions=parts.observed,
+            accel_mps2=parts.accel,
             y_m=y0,
             v_mps=v0,
             lane=lane0,
-            v_end_mps=v1,
-            lane_end=lane1,
-            blocked=blocked,
-            clamped=clamped,
-            collided=collided,
-            reward=terms.total,
-            terms=terms,
-            observation=self.observation,
+            v_end_mps=parts.v_end,
+            lane_end=parts.lane_end,
+            blocked=parts.blocked,
+            clamped=parts.clamped,
+            collided=parts.collided,
+            reward=parts.terms.total,
+            terms=parts.terms,
+            observation=parts.observation,
         )
 
     # ------------------------------------------------------------------ internals
-    # One compiled kernel per part (trafficval.sim.kernels); tests/numpy_core.py holds
-    # the numpy definitions they are checked against, bit for bit.
-    def _motion(self, act: IntArray) -> tuple[Any, ...]:
-        """Accelerations, lanes, kinematics, the data-classified action and the collisions.
+    # The step is one compiled kernel (trafficval.sim.kernels.step); tests/numpy_core.py
+    # holds the numpy definition it is checked against, bit for bit.
+    def _advance(self, actions: npt.ArrayLike | None, external: npt.ArrayLike | None) -> StepParts:
+        """Actions, motion, collisions, re-placement, the new scene and the reward.
 
-        The random draws are those of :func:`~trafficval.spaces.sample_acceleration`
-        (made here, in the same calls, so the streams are the same), turned into
-        accelerations by the kernel. Collisions: two vehicles in the same end lane that
-        overlap (front-bumper distance below a vehicle length, across the seam too) or
-        passed through each other (their order by start position, in the end frame
-        ``y_end - displacement``, differs from their order at the end).
+        See the module docstring for each part; the random draws are those of
+        :meth:`choose`, :func:`~trafficval.spaces.sample_acceleration` and one uniform
+        per collider (lane ``floor(u * n_lanes)``), in this order, from the env's
+        buffered streams. The actions are validated by the kernel, before it changes
+        anything (:meth:`given_actions` says the same in numpy).
         """
-        cfg, sp = self.sim, self.spaces
-        shape = act.shape
-        normals = self._brng.standard_normal((*shape, 2))
-        uniform = self._brng.random(shape)
-        params = np.array(
-            [sp.maintain_sd_mps2, sp.accel_low_mps2, sp.accel_high_mps2, sp.hard_base_mps2,
-             sp.hard_sd_mps2]
-        )  # fmt: skip
-        accel = np.empty(shape)
-        lane1 = np.empty(shape, np.int64)
-        blocked = np.empty(shape, np.bool_)
-        disp, v1, y1 = np.empty(shape), np.empty(shape), np.empty(shape)
-        clamped = np.empty(shape, np.bool_)
-        observed = np.empty(shape, np.int64)
-        collided = np.empty(shape, np.bool_)
-        kernels.motion(
-            np.ascontiguousarray(act, dtype=np.int64), normals, uniform, params,
-            self.y, self.v, self.lane, cfg.n_lanes, cfg.road_length_m, cfg.step_s,
-            cfg.v_min_mps, cfg.v_max_mps, sp.maintain_mps2, sp.hard_mps2,
-            cfg.vehicle_length_m, accel, lane1, blocked, disp, v1, clamped, y1, observed,
-            collided,
-        )  # fmt: skip
-        return accel, lane1, blocked, disp, v1, clamped, y1, observed, collided
-
-    def _replace(
-        self,
-        collided: BoolArray,
-        y: FloatArray,
-        v: FloatArray,
-        lane: IntArray,
-        vbar: FloatArray,
-    ) -> None:
-        """Re-place colliders (in place): middle of the largest gap of a random lane.
-
-        The gaps between consecutive front bumpers of the vehicles that stay are
-        laid out per (env, lane); then the colliders of every environment are placed
-        one by one in vehicle order: a random lane from the environment's own
-        generator, that lane's largest gap, or the environment's largest if it is
-        shorter than two vehicle lengths, at the environment's mean speed. A placed
-        collider splits its gap in two halves, so two colliders never share one.
-        """
-        nl = self.sim.n_lanes
-        n_col = collided.sum(axis=1)
-        gens = self._generators
-        # one uniform per collider from its env's generator (one call per env with
-        # colliders; unbuffered, as the counts differ between envs), in vehicle order;
-        # lane floor(u * n_lanes) is uniform over the lanes
-        u = np.concatenate([gens[b].random(n) for b, n in enumerate(n_col.tolist()) if n])
-        want = np.minimum((u * nl).astype(np.int64), nl - 1)
-        kernels.replace(
-            collided, y, v, lane, np.ascontiguousarray(vbar), want, nl,
-            self.sim.road_length_m, 2.0 * self.sim.vehicle_length_m,
-        )  # fmt: skip
-
-    def _reward(
-        self, collided: BoolArray, v1: FloatArray, vbar: FloatArray, act: IntArray
-    ) -> RewardTerms:
-        """:func:`~trafficval.sim.reward.reward_terms` of the step, as one kernel."""
-        rc = self.reward_config
-        shape = v1.shape
-        out = [np.empty(shape) for _ in range(5)]
-        kernels.reward(
-            collided, v1, np.ascontiguousarray(vbar), self.observation.front_distance,
-            np.ascontiguousarray(act, dtype=np.int64), EFFORT,
-            np.array([rc.w_collision, rc.w_speed, rc.w_distance, rc.w_effort]), *out,
-        )  # fmt: skip
-        return RewardTerms(*out)
+        B, N = self.n_envs, self.n_vehicles
+        kinds, slots, tables, cdfs, n_policies = self._compiled
+        ext, cols = self._no_external, self._no_external
+        if kinds.size == 0 and self.drivers:  # a driver the kernel cannot run
+            given = self.choose(self.given_actions(actions, external))
+        else:
+            given = self._given if actions is None else np.asarray(actions, dtype=np.int64)
+            if given.shape != (B, N):
+                raise ValueError(f"actions must have shape {(B, N)}, got {given.shape}")
+            if external is not None:
+                if self._ext_cols is None:
+                    raise ValueError("external= needs the same number of external vehicles per env")
+                cols = self._ext_cols
+                ext = np.asarray(external, dtype=np.int64)
+                if ext.size != cols.size:
+                    raise ValueError(
+                        f"external must hold {cols.shape[1]} actions per env, got shape {ext.shape}"
+                    )
+                ext = np.ascontiguousarray(ext.reshape(cols.shape))
+        nbuf, npos = self._brng.reserve("normal", 2 * N)
+        ubuf, upos = self._brng.reserve("random", (n_policies + 2) * N)
+        fout = np.empty((kernels.N_FOUT, B, N))
+        iout = np.empty((kernels.N_IOUT, B, N), np.int64)
+        bout = np.empty((kernels.N_BOUT, B, N), np.bool_)
+        sint = np.empty((3, B, N, N_SLOTS), np.int64)
+        sflt = np.empty((2, B, N, N_SLOTS))
+        vbar = np.empty(B)
+        with kernels.PARALLEL_LOCK:
+            status = kernels.step(
+                given, ext, cols, self.external, self.assignment, kinds, slots, tables, cdfs,
+                self.observation.states, nbuf, npos, ubuf, upos, self.y, self.v, self.lane,
+                self.sim.n_lanes, self.spaces.lane_position, self._fp, EFFORT, fout, iout,
+                bout, vbar, sint, sflt,
+            )  # fmt: skip
+        if status == 1:
+            raise ValueError(f"action ids must be in 0..{len(Action) - 1}")
+        if status == 2:
+            raise ValueError("external vehicles were given no action")
+        terms = RewardTerms(*fout[kernels.O_COLLISION : kernels.O_TOTAL + 1])
+        return StepParts(
+            actions=iout[kernels.I_ACT],
+            accel=fout[kernels.O_ACCEL],
+            lane_end=iout[kernels.I_LANE1],
+            blocked=bout[kernels.B_BLOCKED],
+            v_end=fout[kernels.O_V1],
+            clamped=bout[kernels.B_CLAMPED],
+            observed=iout[kernels.I_OBSERVED],
+            collided=bout[kernels.B_COLLIDED],
+            y=fout[kernels.O_Y],
+            v=fout[kernels.O_V],
+            lane=iout[kernels.I_LANE],
+            observation=_observation(sint, sflt, iout[kernels.I_LANE_POS], iout[kernels.I_STATE]),
+            terms=terms,
+        )
 
     def _observe(self) -> Observation:
         """States of all vehicles: the ring scene and the spaces' classes, one kernel."""
-        sp, shape = self.spaces, (self.n_envs, self.n_vehicles)
-        slots = (*shape, N_SLOTS)
-        arrays: dict[str, Any] = {
-            "index": np.empty(slots, np.int64),
-            "gap_m": np.empty(slots),
-            "closing_mps": np.empty(slots),
-            "distance": np.empty(slots, np.int64),
-            "motion": np.empty(slots, np.int64),
-            "lane_position": np.empty(shape, np.int64),
-            "states": np.empty(shape, np.int64),
-        }
+        B, N = self.n_envs, self.n_vehicles
+        sint = np.empty((3, B, N, N_SLOTS), np.int64)
+        sflt = np.empty((2, B, N, N_SLOTS))
+        lane_pos = np.empty((B, N), np.int64)
+        states = np.empty((B, N), np.int64)
         with kernels.PARALLEL_LOCK:
             kernels.ring_scene(
-                self.y, self.v, self.lane, self.sim.n_lanes, self.sim.road_length_m,
-                POSITION_RESOLUTION_M, sp.sight_m, sp.far_m, sp.close_m, sp.stable_mps,
-                sp.lane_position, arrays["index"], arrays["gap_m"], arrays["closing_mps"],
-                arrays["distance"], arrays["motion"], arrays["lane_position"], arrays["states"],
+                self.y, self.v, self.lane, self.sim.n_lanes, self.spaces.lane_position,
+                self._fp, sint, sflt, lane_pos, states,
             )  # fmt: skip
-        return Observation(arrays)
+        return _observation(sint, sflt, lane_pos, states)
+
+
+@dataclass(frozen=True)
+class StepParts:
+    """What :meth:`BatchedSim._advance` computes, arrays (B, N): see :class:`StepResult`."""
+
+    actions: IntArray
+    accel: FloatArray
+    lane_end: IntArray
+    blocked: BoolArray
+    v_end: FloatArray
+    clamped: BoolArray
+    observed: IntArray
+    collided: BoolArray
+    y: FloatArray
+    v: FloatArray
+    lane: IntArray
+    observation: Observation
+    terms: RewardTerms
+
+
+def _observation(
+    sint: IntArray, sflt: FloatArray, lane_pos: IntArray, states: IntArray
+) -> Observation:
+    return Observation(
+        {
+            "index": sint[kernels.S_INDEX],
+            "distance": sint[kernels.S_DISTANCE],
+            "motion": sint[kernels.S_MOTION],
+            "gap_m": sflt[kernels.S_GAP],
+            "closing_mps": sflt[kernels.S_CLOSING],
+            "lane_position": lane_pos,
+            "states": states,
+        }
+    )
+
+
+def step_parameters(sim: SimConfig, spaces: SpacesConfig, reward: RewardConfig) -> FloatArray:
+    """The float settings of :func:`trafficval.sim.kernels.step`, in its ``F_`` layout."""
+    k = kernels
+    fp = np.empty(k.N_FP)
+    for index, value in (
+        (k.F_RING, sim.road_length_m), (k.F_DT, sim.step_s), (k.F_VMIN, sim.v_min_mps),
+        (k.F_VMAX, sim.v_max_mps), (k.F_LENGTH, sim.vehicle_length_m),
+        (k.F_MAINTAIN, spaces.maintain_mps2), (k.F_HARD, spaces.hard_mps2),
+        (k.F_SD, spaces.maintain_sd_mps2), (k.F_LOW, spaces.accel_low_mps2),
+        (k.F_HIGH, spaces.accel_high_mps2), (k.F_HBASE, spaces.hard_base_mps2),
+        (k.F_HSD, spaces.hard_sd_mps2), (k.F_RES, POSITION_RESOLUTION_M),
+        (k.F_SIGHT, spaces.sight_m), (k.F_FAR, spaces.far_m), (k.F_CLOSE, spaces.close_m),
+        (k.F_STABLE, spaces.stable_mps), (k.F_WC, reward.w_collision),
+        (k.F_WS, reward.w_speed), (k.F_WD, reward.w_distance), (k.F_WE, reward.w_effort),
+    ):  # fmt: skip
+        fp[index] = value
+    return fp
+
+
+def _compiled_drivers(
+    drivers: Sequence[Driver], assigned: Sequence[bool], n_states: int
+) -> tuple[IntArray, IntArray, IntArray, FloatArray, int]:
+    """The drivers as data for the compiled step: ``(kinds, slots, tables, cdfs, n_policies)``.
+
+    Only drivers assigned to some vehicle are listed (kind -1 for the others, which
+    neither act nor draw). Empty ``kinds`` if a driver is neither the level-0 rule nor
+    a :class:`PolicyDriver`: :meth:`BatchedSim.choose` acts for all of them then.
+    """
+    kinds = np.full(len(drivers), -1, dtype=np.int64)
+    slots = np.zeros(len(drivers), dtype=np.int64)
+    tables: list[IntArray] = []
+    cdfs: list[FloatArray] = []
+    for k, d in enumerate(drivers):
+        if not assigned[k]:
+            continue
+        if isinstance(d, Level0Driver):
+            kinds[k], slots[k] = kernels.K_TABLE, len(tables)
+            tables.append(level0_table(d.spaces))
+        elif isinstance(d, PolicyDriver):
+            kinds[k], slots[k] = kernels.K_CDF, len(cdfs)
+            cdfs.append(d._cdf)
+        else:
+            n_pol = sum(isinstance(x, PolicyDriver) for x in drivers)
+            e = np.zeros(0, dtype=np.int64)
+            return e, e, np.zeros((0, n_states), np.int64), np.zeros((0, 1, 1)), n_pol
+    tab = np.stack(tables) if tables else np.zeros((0, n_states), np.int64)
+    cdf = np.stack(cdfs) if cdfs else np.zeros((0, n_states, N_ACTIONS - 1))
+    return kinds, slots, tab, cdf, len(cdfs)

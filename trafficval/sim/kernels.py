@@ -1,30 +1,32 @@
-"""Compiled kernels of the batched core: one call per part of a step, not dozens of numpy calls.
+"""Compiled kernels of the batched core: a whole step of every ring in one call.
 
-A ring step of 12 x 125 vehicles is small work spread over ~300 numpy calls; each call
-costs microseconds of overhead whatever its size, so the numpy version of the core was
-bound by call overhead (~75 % of the training time, ``benchmarks/train.py``). These
-kernels (numba, compiled once and cached on disk) do the same arithmetic in loops over
-the vehicles of one environment, so a step costs a handful of calls.
+A ring step of 12 x 125 vehicles is small work; written as numpy calls it was ~300
+calls of microseconds of overhead each, so the numpy version of the core was bound by
+call overhead. Here a step is one compiled call, parallel over the environments (they
+are independent), each environment done by loops over its vehicles sorted per lane
+(insertion sorts in place: a lane holds ~25 vehicles, and library sorts allocate).
 
-Each kernel is the *same definition* as the numpy code it replaces, to the bit:
+Each part is the *same definition* as the numpy code in ``tests/numpy_core.py``, to
+the bit, and the tests require identical runs:
 
-* :func:`ring_scene` is :func:`trafficval.scene.find_neighbours` with ``ring_length_m``
+* :func:`_scene_env` is :func:`trafficval.scene.find_neighbours` with ``ring_length_m``
   (candidates with ghost copies one lap behind and ahead, positions as 0.1 mm ticks,
-  ties broken by row) followed by :func:`trafficval.spaces.observe`; the tests compare
-  the two on random and tied scenes, so the simulator and the NGSIM ingest still share
-  one definition of a neighbour and a state;
-* :func:`motion` is :func:`trafficval.spaces.sample_acceleration` (from the same
-  draws), lane targets, :func:`trafficval.sim.core.advance` over one step,
-  :func:`trafficval.spaces.classify_action` and the collision test; :func:`replace`
-  the re-placement of colliders, both as documented in :mod:`trafficval.sim.core`,
-  per (env, lane) instead of over one global sort;
-* :func:`reward` is :func:`trafficval.sim.reward.reward_terms`, :func:`inverse_cdf`
+  ties broken by row) followed by :func:`trafficval.spaces.observe`, so the simulator
+  and the NGSIM ingest share one definition of a neighbour and a state;
+* :func:`_choose_env` is :meth:`trafficval.sim.core.BatchedSim.choose` for the level-0
+  rule (a table of actions by state) and tabular policies (inverse CDF);
+* :func:`_motion_env` is :func:`trafficval.spaces.sample_acceleration` (from the same
+  draws), lane targets, :func:`trafficval.sim.core.advance` over one step and
+  :func:`trafficval.spaces.classify_action`; :func:`_collide_env` the collision test and
+  :func:`_replace_env` the re-placement of colliders, as :mod:`trafficval.sim.core`
+  documents them;
+* :func:`_reward_env` is :func:`trafficval.sim.reward.reward_terms`, :func:`inverse_cdf`
   the sampling of :class:`trafficval.sim.core.PolicyDriver`.
 
-Random numbers stay outside: the caller draws them from the per-environment
-generators (:class:`trafficval.sim.core.BatchedGenerator`), the kernels only consume
-them, so ``tests/numpy_core.py`` given the same draws gives the same run.
-No kernel uses ``fastmath``, so every float operation is the IEEE one numpy does.
+Random numbers are drawn outside, in blocks, by the per-environment generators
+(:class:`trafficval.sim.core.BatchedGenerator`); the kernels consume them from the
+buffers in a fixed order and advance the per-environment positions. No kernel uses
+``fastmath``, so every float operation is the IEEE one numpy does.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ import numpy as np
 
 from trafficval.compiled import PARALLEL_LOCK
 from trafficval.scene import SLOT_GEOMETRY
-from trafficval.spaces import Action, Distance, LanePosition, Motion
+from trafficval.spaces import Action, Distance, LanePosition, Motion, Slot
 
 _CLOSE, _NOMINAL, _FAR = int(Distance.CLOSE), int(Distance.NOMINAL), int(Distance.FAR)
 _APPROACHING, _STABLE, _DISTANCING = (
@@ -50,41 +52,214 @@ _LEFTMOST, _MIDDLE, _RIGHTMOST = (
 _MAINTAIN, _ACC, _DEC = int(Action.MAINTAIN), int(Action.ACCELERATE), int(Action.DECELERATE)
 _HACC, _HDEC = int(Action.HARD_ACCELERATE), int(Action.HARD_DECELERATE)
 _LEFT, _RIGHT = int(Action.MOVE_LEFT), int(Action.MOVE_RIGHT)
+_FRONT = int(Slot.FRONT)
 _DIGIT = 9
 _BASE = 9**5
+_POW = np.array([_DIGIT**s for s in range(5)], dtype=np.int64)
 
 # (lane offset, ahead?) of the slots in Slot order, from the scene's own geometry
 _OFFSETS = np.array([offset for _, offset, _ in SLOT_GEOMETRY], dtype=np.int64)
 _AHEAD = np.array([ahead for _, _, ahead in SLOT_GEOMETRY])
-__all__ = ["PARALLEL_LOCK", "inverse_cdf", "motion", "replace", "reward", "ring_scene"]
+
+# Layout of the float parameters ``fp`` (core.step_parameters builds it) ...
+F_RING, F_DT, F_VMIN, F_VMAX, F_LENGTH = 0, 1, 2, 3, 4
+F_MAINTAIN, F_HARD, F_SD, F_LOW, F_HIGH, F_HBASE, F_HSD = 5, 6, 7, 8, 9, 10, 11
+F_RES, F_SIGHT, F_FAR, F_CLOSE, F_STABLE = 12, 13, 14, 15, 16
+F_WC, F_WS, F_WD, F_WE = 17, 18, 19, 20
+N_FP = 21
+# ... and of the step's output blocks: floats (B, N), ints (B, N), flags (B, N)
+O_ACCEL, O_DISP, O_V1, O_Y1, O_Y, O_V = 0, 1, 2, 3, 4, 5
+O_COLLISION, O_SPEED, O_DISTANCE, O_EFFORT, O_TOTAL = 6, 7, 8, 9, 10
+N_FOUT = 11
+I_ACT, I_LANE1, I_OBSERVED, I_LANE, I_LANE_POS, I_STATE = 0, 1, 2, 3, 4, 5
+N_IOUT = 6
+B_BLOCKED, B_CLAMPED, B_COLLIDED = 0, 1, 2
+N_BOUT = 3
+# slot blocks: ints (3, B, N, 5) index/distance/motion, floats (2, B, N, 5) gap/closing
+S_INDEX, S_DISTANCE, S_MOTION = 0, 1, 2
+S_GAP, S_CLOSING = 0, 1
+# driver kinds of :func:`step`
+K_TABLE, K_CDF = 0, 1
+
+__all__ = ["PARALLEL_LOCK", "inverse_cdf", "ring_scene", "step"]
 
 
 @nb.njit(cache=True, nogil=True)
-def _lane_rows(lane_b: np.ndarray, n_lanes: int) -> tuple[np.ndarray, np.ndarray]:
-    """Rows of one environment grouped by lane (row order within a lane) and lane starts."""
+def _group_lanes(lane_b: np.ndarray, n_lanes: int, rows: np.ndarray, starts: np.ndarray) -> None:
+    """``rows``: the rows of one environment grouped by lane (row order within a lane);
+    ``starts[ln]:starts[ln + 1]`` the group of lane ``ln`` (0 .. n_lanes + 1)."""
     n = lane_b.shape[0]
-    counts = np.zeros(n_lanes + 2, np.int64)
+    for ln in range(n_lanes + 3):
+        starts[ln] = 0
     for i in range(n):
-        counts[lane_b[i]] += 1
-    starts = np.zeros(n_lanes + 3, np.int64)
+        starts[lane_b[i] + 1] += 1
     for ln in range(n_lanes + 2):
-        starts[ln + 1] = starts[ln] + counts[ln]
+        starts[ln + 1] += starts[ln]
     fill = starts[:-1].copy()
-    rows = np.empty(n, np.int64)
     for i in range(n):
         ln = lane_b[i]
         rows[fill[ln]] = i
         fill[ln] += 1
-    return rows, starts
 
 
 @nb.njit(cache=True, nogil=True)
-def _sort_by_position(rows: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    """``rows`` ordered by ``pos[rows]``, ties in the given (row) order."""
-    keys = np.empty(rows.shape[0])
-    for j in range(rows.shape[0]):
-        keys[j] = pos[rows[j]]
-    return rows[np.argsort(keys, kind="mergesort")]
+def _sort_lane(rows: np.ndarray, lo: int, hi: int, pos: np.ndarray) -> None:
+    """Stable insertion sort of ``rows[lo:hi]`` by ``pos[row]`` (ties keep row order)."""
+    for j in range(lo + 1, hi):
+        r = rows[j]
+        key = pos[r]
+        q = j - 1
+        while q >= lo and pos[rows[q]] > key:
+            rows[q + 1] = rows[q]
+            q -= 1
+        rows[q + 1] = r
+
+
+@nb.njit(cache=True, nogil=True)
+def _scene_env(
+    b: int,
+    y: np.ndarray,
+    v: np.ndarray,
+    lane: np.ndarray,
+    n_lanes: int,
+    with_lane_position: bool,
+    fp: np.ndarray,
+    sint: np.ndarray,
+    sflt: np.ndarray,
+    lane_pos: np.ndarray,
+    state: np.ndarray,
+) -> None:
+    """Neighbours, classes and state id of every vehicle of ring ``b`` (outputs in place)."""
+    N = y.shape[1]
+    ring_m, res_m = fp[F_RING], fp[F_RES]
+    sight_m, far_m, close_m, stable_mps = fp[F_SIGHT], fp[F_FAR], fp[F_CLOSE], fp[F_STABLE]
+    yq = np.empty(N)
+    tick = np.empty(N, np.int64)
+    for i in range(N):
+        yy = y[b, i] % ring_m
+        yq[i] = yy
+        tick[i] = np.int64(np.rint(yy / res_m))
+    rows = np.empty(N, np.int64)
+    starts = np.empty(n_lanes + 3, np.int64)
+    _group_lanes(lane[b], n_lanes, rows, starts)
+    # candidates per lane: the rows (copy 1) and their ghosts one lap behind (copy 0) and
+    # ahead (copy 2), sorted by (tick, row, copy) as scene.find_neighbours' lexsort does.
+    # Only the ghosts that can be a search result are laid out: every query tick lies in
+    # [0, t_max] while copy-0 ticks are <= 0 and copy-2 ticks >= every query tick, so a
+    # "last candidate <= tick" is a row or the greatest copy 0 (the ghosts of the lane's
+    # last tick), and a "first candidate > tick" a row or the least copy 2 above t_max
+    # (the ghosts of the lane's first ticks up to it). Exactly the full search's answers.
+    t_max = 0
+    for i in range(N):
+        if tick[i] > t_max:
+            t_max = tick[i]
+    ct = np.empty(3 * N, np.int64)
+    cr = np.empty(3 * N, np.int64)
+    cc = np.empty(3 * N, np.int64)
+    cy = np.empty(3 * N)
+    c_lo = np.zeros(n_lanes + 2, np.int64)
+    c_hi = np.zeros(n_lanes + 2, np.int64)
+    p = 0
+    for ln in range(1, n_lanes + 1):
+        lo, hi = starts[ln], starts[ln + 1]
+        c_lo[ln] = p
+        if hi == lo:
+            c_hi[ln] = p
+            continue
+        _sort_lane(rows, lo, hi, yq)
+        # copy 0: the ghosts with the greatest tick (the last rows by position)
+        j0 = hi - 1
+        t_last = np.int64(np.rint((yq[rows[j0]] - ring_m) / res_m))
+        while j0 > lo and np.int64(np.rint((yq[rows[j0 - 1]] - ring_m) / res_m)) == t_last:
+            j0 -= 1
+        for j in range(j0, hi):
+            r = rows[j]
+            yy = yq[r] - ring_m
+            cy[p], ct[p], cr[p], cc[p] = yy, np.int64(np.rint(yy / res_m)), r, 0
+            p += 1
+        for j in range(lo, hi):
+            r = rows[j]
+            cy[p], ct[p], cr[p], cc[p] = yq[r], tick[r], r, 1
+            p += 1
+        # copy 2: the ghosts up to t_max and those tied with the first one above it
+        t_stop = np.int64(-1)
+        for j in range(lo, hi):
+            r = rows[j]
+            yy = yq[r] + ring_m
+            t2 = np.int64(np.rint(yy / res_m))
+            if t_stop >= 0 and t2 != t_stop:
+                break
+            if t2 > t_max:
+                t_stop = t2
+            cy[p], ct[p], cr[p], cc[p] = yy, t2, r, 2
+            p += 1
+        c_hi[ln] = p
+        # insertion sort by (tick, row, copy): the three blocks are already sorted by
+        # position, so this only fixes rare ties and the seam (near linear)
+        base = c_lo[ln]
+        for q0 in range(base + 1, p):
+            t0, r0, k0, y0 = ct[q0], cr[q0], cc[q0], cy[q0]
+            q = q0 - 1
+            while q >= base and (
+                ct[q] > t0 or (ct[q] == t0 and (cr[q] > r0 or (cr[q] == r0 and cc[q] > k0)))
+            ):
+                ct[q + 1], cr[q + 1], cc[q + 1], cy[q + 1] = ct[q], cr[q], cc[q], cy[q]
+                q -= 1
+            ct[q + 1], cr[q + 1], cc[q + 1], cy[q + 1] = t0, r0, k0, y0
+    # first candidate with tick > the vehicle's own, in the lanes left, same, right:
+    # vehicles of a lane in position order, one pointer per target lane (a merge)
+    ub = np.full((N, 3), -1, np.int64)
+    for ln in range(1, n_lanes + 1):
+        for d in range(3):
+            tl = ln + d - 1
+            if tl < 1 or tl > n_lanes or c_hi[tl] == c_lo[tl]:
+                continue
+            p = c_lo[tl]
+            end = c_hi[tl]
+            for j in range(starts[ln], starts[ln + 1]):
+                r = rows[j]
+                tq = tick[r]
+                while p < end and ct[p] <= tq:
+                    p += 1
+                ub[r, d] = p
+    # the slots, with selects instead of branches where the data decide (the classes):
+    # close_m <= far_m <= sight_m (SpacesConfig checks it), so g < close_m and
+    # g <= far_m imply g <= sight_m, and stable_mps >= 0
+    for i in range(N):
+        li = lane[b, i]
+        yi = yq[i]
+        vi = v[b, i]
+        st = 0
+        for s in range(5):
+            tl = li + _OFFSETS[s]
+            a = ub[i, _OFFSETS[s] + 1]
+            p = a if _AHEAD[s] else a - 1
+            ok = a >= 0 and c_lo[tl] <= p < c_hi[tl] and cr[p] != i
+            q = p if ok else 0
+            o = cr[q]
+            g = abs(cy[q] - yi)
+            vo = v[b, o]
+            c = vi - vo if _AHEAD[s] else vo - vi
+            dc = _FAR - (1 if g <= far_m else 0) - (1 if g < close_m else 0)
+            trend = (1 if c < -stable_mps else 0) - (1 if c > stable_mps else 0)
+            mc = _STABLE + trend if g <= sight_m else _DISTANCING
+            if not ok:
+                o, g, c, dc, mc = -1, np.nan, np.nan, _FAR, _DISTANCING
+            sint[S_INDEX, b, i, s] = o
+            sflt[S_GAP, b, i, s] = g
+            sflt[S_CLOSING, b, i, s] = c
+            sint[S_DISTANCE, b, i, s] = dc
+            sint[S_MOTION, b, i, s] = mc
+            st += (3 * dc + mc) * _POW[s]
+        lp = _MIDDLE
+        if li >= n_lanes:
+            lp = _RIGHTMOST
+        elif li <= 1:
+            lp = _LEFTMOST
+        lane_pos[b, i] = lp
+        if with_lane_position:
+            st += lp * _BASE
+        state[b, i] = st
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -93,236 +268,166 @@ def ring_scene(
     v: np.ndarray,
     lane: np.ndarray,
     n_lanes: int,
-    ring_m: float,
-    res_m: float,
-    sight_m: float,
-    far_m: float,
-    close_m: float,
-    stable_mps: float,
     with_lane_position: bool,
-    index: np.ndarray,
-    gap: np.ndarray,
-    closing: np.ndarray,
-    distance: np.ndarray,
-    motion: np.ndarray,
+    fp: np.ndarray,
+    sint: np.ndarray,
+    sflt: np.ndarray,
     lane_pos: np.ndarray,
     state: np.ndarray,
 ) -> None:
-    """Neighbours, classes and state ids of every vehicle of B rings (outputs in place).
+    """The scene of every ring (:func:`_scene_env`), parallel over the rings.
 
-    ``y``, ``v``, ``lane``: (B, N). Outputs: ``index`` (B, N, 5) vehicle index within the
-    env or -1, ``gap``/``closing`` (B, N, 5) NaN when absent, ``distance``/``motion``
-    (B, N, 5), ``lane_pos`` and ``state`` (B, N).
+    ``y``, ``v``, ``lane``: (B, N). Outputs: ``sint`` (3, B, N, 5) neighbour index within
+    the env or -1, distance and motion classes; ``sflt`` (2, B, N, 5) gap and closing
+    speed, NaN when absent; ``lane_pos`` and ``state`` (B, N).
     """
-    B, N = y.shape
-    for b in nb.prange(B):
-        yq = np.empty(N)
-        tick = np.empty(N, np.int64)
-        for i in range(N):
-            yy = y[b, i] % ring_m
-            yq[i] = yy
-            tick[i] = np.int64(np.rint(yy / res_m))
-        rows, starts = _lane_rows(lane[b], n_lanes)
-        # candidates per lane: the rows with copies one lap behind (0), as is (1), one lap
-        # ahead (2), sorted by (tick, row, copy) as scene.find_neighbours' lexsort does
-        ct = np.empty(3 * N, np.int64)
-        cr = np.empty(3 * N, np.int64)
-        cc = np.empty(3 * N, np.int64)
-        cy = np.empty(3 * N)
-        for ln in range(1, n_lanes + 1):
-            lo, hi = starts[ln], starts[ln + 1]
-            k = hi - lo
-            if k == 0:
-                continue
-            srt = _sort_by_position(rows[lo:hi], yq)
-            rows[lo:hi] = srt
-            base = 3 * lo
-            for copy in range(3):
-                for j in range(k):
-                    r = srt[j]
-                    p = base + copy * k + j
-                    if copy == 1:
-                        cy[p] = yq[r]
-                        ct[p] = tick[r]
-                    else:
-                        yy = yq[r] + ring_m if copy == 2 else yq[r] - ring_m
-                        cy[p] = yy
-                        ct[p] = np.int64(np.rint(yy / res_m))
-                    cr[p] = r
-                    cc[p] = copy
-            # insertion sort by (tick, row, copy): the three blocks are already sorted by
-            # position, so this only fixes rare ties and the seam (near linear)
-            for p in range(base + 1, base + 3 * k):
-                t0, r0, c0, y0 = ct[p], cr[p], cc[p], cy[p]
-                q = p - 1
-                while q >= base and (
-                    ct[q] > t0 or (ct[q] == t0 and (cr[q] > r0 or (cr[q] == r0 and cc[q] > c0)))
-                ):
-                    ct[q + 1], cr[q + 1], cc[q + 1], cy[q + 1] = ct[q], cr[q], cc[q], cy[q]
-                    q -= 1
-                ct[q + 1], cr[q + 1], cc[q + 1], cy[q + 1] = t0, r0, c0, y0
-        # first candidate with tick > the vehicle's own, in the lanes left, same, right:
-        # vehicles of a lane in position order, one pointer per target lane (a merge)
-        ub = np.full((N, 3), -1, np.int64)
-        for ln in range(1, n_lanes + 1):
-            for d in range(3):
-                tl = ln + d - 1
-                if tl < 1 or tl > n_lanes or starts[tl + 1] == starts[tl]:
-                    continue
-                p = 3 * starts[tl]
-                end = 3 * starts[tl + 1]
-                for j in range(starts[ln], starts[ln + 1]):
-                    r = rows[j]
-                    tq = tick[r]
-                    while p < end and ct[p] <= tq:
-                        p += 1
-                    ub[r, d] = p
-        for i in range(N):
-            li = lane[b, i]
-            st = 0
-            for s in range(5):
-                tl = li + _OFFSETS[s]
-                found = -1
-                a = ub[i, _OFFSETS[s] + 1]
-                if a >= 0:
-                    lo, hi = 3 * starts[tl], 3 * starts[tl + 1]
-                    p = a if _AHEAD[s] else a - 1
-                    if lo <= p < hi and cr[p] != i:
-                        found = p
-                if found < 0:
-                    index[b, i, s] = -1
-                    gap[b, i, s] = np.nan
-                    closing[b, i, s] = np.nan
-                    distance[b, i, s] = _FAR
-                    motion[b, i, s] = _DISTANCING
-                    st += (3 * _FAR + _DISTANCING) * _DIGIT**s
-                    continue
-                o = cr[found]
-                g = abs(cy[found] - yq[i])
-                c = v[b, i] - v[b, o] if _AHEAD[s] else v[b, o] - v[b, i]
-                index[b, i, s] = o
-                gap[b, i, s] = g
-                closing[b, i, s] = c
-                dc = _FAR
-                mc = _STABLE
-                if g <= sight_m:
-                    if g < close_m:
-                        dc = _CLOSE
-                    elif g <= far_m:
-                        dc = _NOMINAL
-                    if c > stable_mps:
-                        mc = _APPROACHING
-                    elif c < -stable_mps:
-                        mc = _DISTANCING
-                else:
-                    mc = _DISTANCING
-                distance[b, i, s] = dc
-                motion[b, i, s] = mc
-                st += (3 * dc + mc) * _DIGIT**s
-            lp = _MIDDLE
-            if li >= n_lanes:
-                lp = _RIGHTMOST
-            elif li <= 1:
-                lp = _LEFTMOST
-            lane_pos[b, i] = lp
-            if with_lane_position:
-                st += lp * _BASE
-            state[b, i] = st
+    for b in nb.prange(y.shape[0]):
+        _scene_env(b, y, v, lane, n_lanes, with_lane_position, fp, sint, sflt, lane_pos, state)
 
 
 @nb.njit(cache=True, nogil=True)
-def motion(
+def _impose(
+    given: np.ndarray, ext: np.ndarray, ext_cols: np.ndarray, external: np.ndarray, act: np.ndarray
+) -> int:
+    """``act`` = ``given`` with ``ext[b, j]`` at column ``ext_cols[b, j]``; -1: the driver acts.
+
+    Returns 0, or 1 if an action id is above the last action, 2 if an external vehicle
+    has none (nothing else is changed then).
+    """
+    B, N = given.shape
+    for b in range(B):
+        for i in range(N):
+            act[b, i] = given[b, i]
+        for j in range(ext.shape[1]):
+            act[b, ext_cols[b, j]] = ext[b, j]
+    for b in range(B):
+        for i in range(N):
+            x = act[b, i]
+            if x > _RIGHT:
+                return 1
+            if x < 0 and external[b, i]:
+                return 2
+    return 0
+
+
+@nb.njit(cache=True, nogil=True)
+def _choose_env(
+    b: int,
+    assignment: np.ndarray,
+    kinds: np.ndarray,
+    slots: np.ndarray,
+    tables: np.ndarray,
+    cdfs: np.ndarray,
+    states: np.ndarray,
+    ubuf: np.ndarray,
+    u_at: int,
     act: np.ndarray,
-    normals: np.ndarray,
-    uniform: np.ndarray,
-    accel_params: np.ndarray,
+) -> int:
+    """Ring ``b``'s actions: the imposed ones in ``act`` (>= 0), the drivers' where < 0.
+
+    Driver k is a table of actions by state (``kinds[k] == K_TABLE``, no draws), a
+    policy's CDF (``K_CDF``: N uniforms of the env per step, vehicle i taking the i-th,
+    whether or not its action is imposed) or idle (any other kind: no vehicle is
+    assigned to it). Returns the position after the draws.
+    """
+    N = act.shape[1]
+    for k in range(kinds.shape[0]):
+        if kinds[k] == K_TABLE:
+            tab = tables[slots[k]]
+            for i in range(N):
+                if act[b, i] < 0 and assignment[b, i] == k:
+                    act[b, i] = tab[states[b, i]]
+        elif kinds[k] == K_CDF:
+            cdf = cdfs[slots[k]]
+            n_cols = cdf.shape[1]
+            for i in range(N):
+                if act[b, i] < 0 and assignment[b, i] == k:
+                    st = states[b, i]
+                    x = ubuf[b, u_at + i]
+                    n = 0
+                    for j in range(n_cols):
+                        if cdf[st, j] <= x:
+                            n += 1
+                    act[b, i] = n
+            u_at += N
+    return u_at
+
+
+@nb.njit(cache=True, nogil=True)
+def _motion_env(
+    b: int,
+    nbuf: np.ndarray,
+    n_at: int,
+    ubuf: np.ndarray,
+    u_at: int,
     y0: np.ndarray,
     v0: np.ndarray,
     lane0: np.ndarray,
     n_lanes: int,
-    ring_m: float,
-    dt: float,
-    v_min: float,
-    v_max: float,
-    maintain_mps2: float,
-    hard_mps2: float,
-    length_m: float,
-    accel: np.ndarray,
-    lane1: np.ndarray,
-    blocked: np.ndarray,
-    disp: np.ndarray,
-    v1: np.ndarray,
-    clamped: np.ndarray,
-    y1: np.ndarray,
-    observed: np.ndarray,
-    collided: np.ndarray,
+    fp: np.ndarray,
+    fout: np.ndarray,
+    iout: np.ndarray,
+    bout: np.ndarray,
 ) -> None:
-    """The motion of one step: acceleration, lanes, kinematics, observed action, collisions.
+    """Acceleration, lanes, kinematics and observed action of ring ``b``.
 
-    ``normals`` (B, N, 2) and ``uniform`` (B, N) are the draws of
-    :func:`trafficval.spaces.sample_acceleration` (``accel_params``: maintain sd, soft
-    low, soft high, hard base, hard sd), turned into the same accelerations; the
-    kinematics are :func:`trafficval.sim.core.advance` over one step, the observed
-    action :func:`trafficval.spaces.classify_action`, then :func:`_collide_env`.
+    Vehicle i takes normals ``2i`` (maintain) and ``2i + 1`` (hard) from ``n_at`` and
+    uniform ``i`` (soft) from ``u_at``: :func:`trafficval.spaces.sample_acceleration`'s
+    draws; the kinematics are :func:`trafficval.sim.core.advance` over one step, the
+    observed action :func:`trafficval.spaces.classify_action`.
     """
-    B, N = act.shape
-    sd_m, low, high, hard_base, hard_sd = (
-        accel_params[0],
-        accel_params[1],
-        accel_params[2],
-        accel_params[3],
-        accel_params[4],
-    )
+    N = y0.shape[1]
+    ring_m, dt, v_min, v_max = fp[F_RING], fp[F_DT], fp[F_VMIN], fp[F_VMAX]
+    maintain_mps2, hard_mps2 = fp[F_MAINTAIN], fp[F_HARD]
+    sd_m, low, high, hard_base, hard_sd = fp[F_SD], fp[F_LOW], fp[F_HIGH], fp[F_HBASE], fp[F_HSD]
     span = high - low
-    for b in range(B):  # serial: at ~1,500 vehicles threads cost more than they give
-        for i in range(N):
-            a_id = act[b, i]
-            if a_id == _MAINTAIN:
-                acc = normals[b, i, 0] * sd_m
-            elif a_id == _ACC:
-                acc = uniform[b, i] * span + low
-            elif a_id == _DEC:
-                acc = -(uniform[b, i] * span + low)
-            elif a_id == _HACC:
-                acc = hard_base + abs(normals[b, i, 1]) * hard_sd
-            elif a_id == _HDEC:
-                acc = -(hard_base + abs(normals[b, i, 1]) * hard_sd)
-            else:
-                acc = 0.0
-            accel[b, i] = acc
-            ln = lane0[b, i]
-            target = ln + (1 if a_id == _RIGHT else 0) - (1 if a_id == _LEFT else 0)
-            blk = target < 1 or target > n_lanes
-            l1 = ln if blk else target
-            lane1[b, i] = l1
-            blocked[b, i] = blk
-            v = v0[b, i]
-            bound = v_max if acc > 0 else v_min
-            t_hit = (bound - v) / acc if acc != 0 else np.inf
-            t_free = min(max(t_hit, 0.0), dt)
-            v_end = min(max(v + acc * t_free, v_min), v_max)
-            d = v * t_free + 0.5 * acc * t_free * t_free + v_end * (dt - t_free)
-            disp[b, i] = d
-            v1[b, i] = v_end
-            vr = v + acc * dt
-            clamped[b, i] = vr > v_max or vr < v_min
-            yy = y0[b, i] + d
-            y1[b, i] = yy - ring_m if yy >= ring_m else yy
-            dl = l1 - ln
-            if dl < 0:
-                obs = _LEFT
-            elif dl > 0:
-                obs = _RIGHT
-            else:
-                a_obs = (v_end - v) / dt
-                mag = abs(a_obs)
-                obs = _MAINTAIN
-                if mag >= hard_mps2:
-                    obs = _HACC if a_obs > 0 else (_HDEC if a_obs < 0 else _MAINTAIN)
-                elif mag >= maintain_mps2:
-                    obs = _ACC if a_obs > 0 else (_DEC if a_obs < 0 else _MAINTAIN)
-            observed[b, i] = obs
-        _collide_env(b, y1, disp, lane1, n_lanes, ring_m, length_m, collided)
+    for i in range(N):
+        a_id = iout[I_ACT, b, i]
+        if a_id == _MAINTAIN:
+            acc = nbuf[b, n_at + 2 * i] * sd_m
+        elif a_id == _ACC:
+            acc = ubuf[b, u_at + i] * span + low
+        elif a_id == _DEC:
+            acc = -(ubuf[b, u_at + i] * span + low)
+        elif a_id == _HACC:
+            acc = hard_base + abs(nbuf[b, n_at + 2 * i + 1]) * hard_sd
+        elif a_id == _HDEC:
+            acc = -(hard_base + abs(nbuf[b, n_at + 2 * i + 1]) * hard_sd)
+        else:
+            acc = 0.0
+        fout[O_ACCEL, b, i] = acc
+        ln = lane0[b, i]
+        target = ln + (1 if a_id == _RIGHT else 0) - (1 if a_id == _LEFT else 0)
+        blk = target < 1 or target > n_lanes
+        l1 = ln if blk else target
+        iout[I_LANE1, b, i] = l1
+        bout[B_BLOCKED, b, i] = blk
+        v = v0[b, i]
+        bound = v_max if acc > 0 else v_min
+        t_hit = (bound - v) / acc if acc != 0 else np.inf
+        t_free = min(max(t_hit, 0.0), dt)
+        v_end = min(max(v + acc * t_free, v_min), v_max)
+        d = v * t_free + 0.5 * acc * t_free * t_free + v_end * (dt - t_free)
+        fout[O_DISP, b, i] = d
+        fout[O_V1, b, i] = v_end
+        vr = v + acc * dt
+        bout[B_CLAMPED, b, i] = vr > v_max or vr < v_min
+        yy = y0[b, i] + d
+        fout[O_Y1, b, i] = yy - ring_m if yy >= ring_m else yy
+        dl = l1 - ln
+        if dl < 0:
+            obs = _LEFT
+        elif dl > 0:
+            obs = _RIGHT
+        else:
+            a_obs = (v_end - v) / dt
+            mag = abs(a_obs)
+            obs = _MAINTAIN
+            if mag >= hard_mps2:
+                obs = _HACC if a_obs > 0 else (_HDEC if a_obs < 0 else _MAINTAIN)
+            elif mag >= maintain_mps2:
+                obs = _ACC if a_obs > 0 else (_DEC if a_obs < 0 else _MAINTAIN)
+        iout[I_OBSERVED, b, i] = obs
 
 
 @nb.njit(cache=True, nogil=True)
@@ -335,36 +440,41 @@ def _collide_env(
     ring_m: float,
     length_m: float,
     out: np.ndarray,
-) -> None:
+) -> int:
     """Vehicles of env ``b`` that overlap at the end of the step or passed through another.
 
     Per (env, end lane): the rows by end position, doubled with a copy one lap ahead;
     overlapping neighbours (closer than a vehicle length) and inversions of the start
-    positions in the end frame (prefix max / suffix min) are hits.
+    positions in the end frame (prefix max / suffix min) are hits. Returns their number.
     """
     N = y1.shape[1]
-    rows, starts = _lane_rows(lane1[b], n_lanes)
+    rows = np.empty(N, np.int64)
+    starts = np.empty(n_lanes + 3, np.int64)
+    _group_lanes(lane1[b], n_lanes, rows, starts)
     for i in range(N):
         out[b, i] = False
+    Y = np.empty(2 * N)
+    W = np.empty(2 * N)
+    V = np.empty(2 * N, np.int64)
+    hit = np.empty(2 * N, np.bool_)
+    y1b = y1[b]
     for ln in range(1, n_lanes + 1):
         lo, hi = starts[ln], starts[ln + 1]
         k = hi - lo
         if k == 0:
             continue
-        srt = _sort_by_position(rows[lo:hi], y1[b])
+        _sort_lane(rows, lo, hi, y1b)
         n2 = 2 * k
-        Y = np.empty(n2)
-        W = np.empty(n2)
-        V = np.empty(n2, np.int64)
         for j in range(k):
-            r = srt[j]
+            r = rows[lo + j]
             Y[j] = y1[b, r]
             W[j] = y1[b, r] - disp[b, r]
             Y[j + k] = Y[j] + ring_m
             W[j + k] = W[j] + ring_m
             V[j] = r
             V[j + k] = r
-        hit = np.zeros(n2, np.bool_)
+        for p in range(n2):
+            hit[p] = False
         run_max = W[0]
         for p in range(n2 - 1):
             if Y[p + 1] - Y[p] < length_m:
@@ -383,126 +493,212 @@ def _collide_env(
         for p in range(n2):
             if hit[p]:
                 out[b, V[p]] = True
+    n_hit = 0
+    for i in range(N):
+        if out[b, i]:
+            n_hit += 1
+    return n_hit
 
 
 @nb.njit(cache=True, nogil=True)
-def replace(
+def _replace_env(
+    b: int,
+    n_col: int,
     collided: np.ndarray,
     y: np.ndarray,
     v: np.ndarray,
     lane: np.ndarray,
-    vbar: np.ndarray,
-    want: np.ndarray,
+    vbar: float,
+    ubuf: np.ndarray,
+    u_at: int,
     n_lanes: int,
     ring_m: float,
     two_len_m: float,
 ) -> None:
-    """Re-place colliders in place: middle of the largest gap of a drawn lane.
+    """Re-place the ``n_col`` colliders of env ``b`` in place: middle of a drawn lane's
+    largest gap.
 
-    ``want``: the drawn lane (0-based) of every collider, env-major and in vehicle order
-    within an env. A collider goes to the largest gap of its lane, or of the whole
-    environment if that one is shorter than ``two_len_m``, at the env's mean speed
-    ``vbar``; the gap is split in two halves. Ties go to the first gap in
-    (lane, rank) order, as numpy's argmax.
+    Collider j (in vehicle order) draws lane ``floor(u * n_lanes)`` with uniform
+    ``u_at + j``; it goes to that lane's largest gap, or the whole environment's if that
+    one is shorter than ``two_len_m``, at the env's mean speed ``vbar``; the gap is split
+    in two halves. Ties go to the first gap in (lane, rank) order, as numpy's argmax.
     """
-    B, N = y.shape
-    w_at = 0
-    for b in range(B):
-        n_col = 0
-        for i in range(N):
-            if collided[b, i]:
-                n_col += 1
-        if n_col == 0:
+    N = y.shape[1]
+    keep_lane = np.empty(N, np.int64)
+    for i in range(N):
+        keep_lane[i] = 0 if collided[b, i] else lane[b, i]  # lane 0: not kept
+    rows = np.empty(N, np.int64)
+    starts = np.empty(n_lanes + 3, np.int64)
+    _group_lanes(keep_lane, n_lanes, rows, starts)
+    cap = N + n_col + 1
+    G = np.full((n_lanes, cap), -np.inf)
+    R = np.zeros((n_lanes, cap))
+    fill = np.ones(n_lanes, np.int64)
+    yb = y[b]
+    for ln in range(1, n_lanes + 1):
+        lo, hi = starts[ln], starts[ln + 1]
+        k = hi - lo
+        if k == 0:
+            G[ln - 1, 0] = ring_m  # an empty lane is one gap of a whole lap
             continue
-        keep_lane = np.empty(N, np.int64)
-        for i in range(N):
-            keep_lane[i] = 0 if collided[b, i] else lane[b, i]  # lane 0: not kept
-        rows, starts = _lane_rows(keep_lane, n_lanes)
-        cap = N + n_col + 1
-        G = np.full((n_lanes, cap), -np.inf)
-        R = np.zeros((n_lanes, cap))
-        fill = np.ones(n_lanes, np.int64)
-        for ln in range(1, n_lanes + 1):
-            lo, hi = starts[ln], starts[ln + 1]
-            k = hi - lo
-            if k == 0:
-                G[ln - 1, 0] = ring_m  # an empty lane is one gap of a whole lap
-                continue
-            srt = _sort_by_position(rows[lo:hi], y[b])
-            for j in range(k):
-                yj = y[b, srt[j]]
-                if k == 1:
-                    glen = ring_m
-                else:
-                    d = y[b, srt[(j + 1) % k]] - yj
-                    glen = d + ring_m if d < 0 else d
-                G[ln - 1, j] = glen
-                R[ln - 1, j] = yj
-            fill[ln - 1] = k
-        for i in range(N):
-            if not collided[b, i]:
-                continue
-            wl = want[w_at]
-            w_at += 1
-            in_lane = 0
-            for s in range(1, fill[wl]):
-                if G[wl, s] > G[wl, in_lane]:
-                    in_lane = s
-            li, si = wl, in_lane
-            if G[wl, in_lane] < two_len_m:
-                bl, bs = 0, 0
-                for ln in range(n_lanes):
-                    for s in range(fill[ln]):
-                        if G[ln, s] > G[bl, bs]:
-                            bl, bs = ln, s
-                li, si = bl, bs
-            half = 0.5 * G[li, si]
-            pos = R[li, si] + half
-            if pos >= ring_m:
-                pos -= ring_m
-            y[b, i] = pos
-            lane[b, i] = li + 1
-            v[b, i] = vbar[b]
-            G[li, si] = half
-            f = fill[li]
-            G[li, f] = half
-            R[li, f] = pos
-            fill[li] = f + 1
+        _sort_lane(rows, lo, hi, yb)
+        for j in range(k):
+            yj = yb[rows[lo + j]]
+            if k == 1:
+                glen = ring_m
+            else:
+                d = yb[rows[lo + (j + 1) % k]] - yj
+                glen = d + ring_m if d < 0 else d
+            G[ln - 1, j] = glen
+            R[ln - 1, j] = yj
+        fill[ln - 1] = k
+    w_at = u_at
+    for i in range(N):
+        if not collided[b, i]:
+            continue
+        wl = int(ubuf[b, w_at] * n_lanes)
+        if wl > n_lanes - 1:
+            wl = n_lanes - 1
+        w_at += 1
+        in_lane = 0
+        for s in range(1, fill[wl]):
+            if G[wl, s] > G[wl, in_lane]:
+                in_lane = s
+        li, si = wl, in_lane
+        if G[wl, in_lane] < two_len_m:
+            bl, bs = 0, 0
+            for ln in range(n_lanes):
+                for s in range(fill[ln]):
+                    if G[ln, s] > G[bl, bs]:
+                        bl, bs = ln, s
+            li, si = bl, bs
+        half = 0.5 * G[li, si]
+        pos = R[li, si] + half
+        if pos >= ring_m:
+            pos -= ring_m
+        y[b, i] = pos
+        lane[b, i] = li + 1
+        v[b, i] = vbar
+        G[li, si] = half
+        f = fill[li]
+        G[li, f] = half
+        R[li, f] = pos
+        fill[li] = f + 1
 
 
 @nb.njit(cache=True, nogil=True)
-def reward(
-    collided: np.ndarray,
-    v1: np.ndarray,
-    vbar: np.ndarray,
-    front_distance: np.ndarray,
-    act: np.ndarray,
+def _reward_env(
+    b: int,
+    vbar: float,
+    fp: np.ndarray,
     effort_table: np.ndarray,
-    weights: np.ndarray,
-    collision: np.ndarray,
-    speed: np.ndarray,
-    distance: np.ndarray,
-    effort: np.ndarray,
-    total: np.ndarray,
+    sint: np.ndarray,
+    fout: np.ndarray,
+    iout: np.ndarray,
+    bout: np.ndarray,
 ) -> None:
-    """The terms and the total of :func:`trafficval.sim.reward.reward_terms`, same order.
+    """The terms and total of :func:`trafficval.sim.reward.reward_terms` for ring ``b``.
 
-    ``weights``: collision, speed, distance, effort; ``vbar`` (B,) the env mean speed.
+    D is taken from the front slot of the state the step leads to (``sint`` after the
+    scene), S from the speed at the end of the motion against the env mean ``vbar``.
     """
-    B, N = v1.shape
-    wc, ws, wd, we = weights[0], weights[1], weights[2], weights[3]
-    for b in range(B):
-        vb = vbar[b]
+    N = fout.shape[2]
+    wc, ws, wd, we = fp[F_WC], fp[F_WS], fp[F_WD], fp[F_WE]
+    for i in range(N):
+        c = -1.0 if bout[B_COLLIDED, b, i] else 0.0
+        s = -abs(fout[O_V1, b, i] - vbar) / vbar
+        d = float(sint[S_DISTANCE, b, i, _FRONT] - _NOMINAL)
+        e = effort_table[iout[I_ACT, b, i]]
+        fout[O_COLLISION, b, i] = c
+        fout[O_SPEED, b, i] = s
+        fout[O_DISTANCE, b, i] = d
+        fout[O_EFFORT, b, i] = e
+        fout[O_TOTAL, b, i] = wc * c + ws * s + wd * d + we * e
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def step(
+    given: np.ndarray,
+    ext: np.ndarray,
+    ext_cols: np.ndarray,
+    external: np.ndarray,
+    assignment: np.ndarray,
+    kinds: np.ndarray,
+    slots: np.ndarray,
+    tables: np.ndarray,
+    cdfs: np.ndarray,
+    states: np.ndarray,
+    nbuf: np.ndarray,
+    npos: np.ndarray,
+    ubuf: np.ndarray,
+    upos: np.ndarray,
+    y0: np.ndarray,
+    v0: np.ndarray,
+    lane0: np.ndarray,
+    n_lanes: int,
+    with_lane_position: bool,
+    fp: np.ndarray,
+    effort_table: np.ndarray,
+    fout: np.ndarray,
+    iout: np.ndarray,
+    bout: np.ndarray,
+    vbar: np.ndarray,
+    sint: np.ndarray,
+    sflt: np.ndarray,
+) -> int:
+    """One decision step of every ring, parallel over the rings (outputs in place).
+
+    Per ring, in the order of :meth:`trafficval.sim.core.BatchedSim.step`: actions
+    (:func:`_impose`, :func:`_choose_env`), motion, collisions, the mean end speed
+    ``vbar`` (summed in vehicle order), re-placement of colliders, the scene of the new
+    state and the reward. ``given`` (B, N): imposed actions, -1 where the driver acts;
+    ``ext`` (B, k) the actions of the external vehicles at columns ``ext_cols`` (B, k);
+    ``external`` (B, N) the vehicles that must have one. Returns :func:`_impose`'s code:
+    0, or the reason nothing was done. The draws: per
+    step and ring, 2N normals from ``nbuf[b, npos[b]:]`` and, from ``ubuf[b, upos[b]:]``,
+    N uniforms per policy driver, N for the motion and one per collider; the caller
+    guarantees ``(len(kinds) + 2) * N`` uniforms and 2N normals are buffered, and the
+    positions advance by what was used. Output blocks as the ``O_``, ``I_``, ``B_`` and
+    ``S_`` constants lay them out.
+    """
+    B, N = y0.shape
+    ring_m, length_m = fp[F_RING], fp[F_LENGTH]
+    two_len_m = 2.0 * length_m
+    status = _impose(given, ext, ext_cols, external, iout[I_ACT])
+    if status:
+        return status
+    for b in nb.prange(B):
+        n_at, u_at = npos[b], upos[b]
+        u_at = _choose_env(
+            b, assignment, kinds, slots, tables, cdfs, states, ubuf, u_at, iout[I_ACT]
+        )
+        _motion_env(b, nbuf, n_at, ubuf, u_at, y0, v0, lane0, n_lanes, fp, fout, iout, bout)
+        u_at += N
+        n_col = _collide_env(
+            b, fout[O_Y1], fout[O_DISP], iout[I_LANE1], n_lanes, ring_m, length_m,
+            bout[B_COLLIDED],
+        )  # fmt: skip
+        total = 0.0
         for i in range(N):
-            c = -1.0 if collided[b, i] else 0.0
-            s = -abs(v1[b, i] - vb) / vb
-            d = float(front_distance[b, i] - _NOMINAL)
-            e = effort_table[act[b, i]]
-            collision[b, i] = c
-            speed[b, i] = s
-            distance[b, i] = d
-            effort[b, i] = e
-            total[b, i] = wc * c + ws * s + wd * d + we * e
+            total += fout[O_V1, b, i]
+            fout[O_Y, b, i] = fout[O_Y1, b, i]
+            fout[O_V, b, i] = fout[O_V1, b, i]
+            iout[I_LANE, b, i] = iout[I_LANE1, b, i]
+        vb = total / N
+        vbar[b] = vb
+        if n_col:
+            _replace_env(
+                b, n_col, bout[B_COLLIDED], fout[O_Y], fout[O_V], iout[I_LANE], vb, ubuf, u_at,
+                n_lanes, ring_m, two_len_m,
+            )  # fmt: skip
+        npos[b] = n_at + 2 * N
+        upos[b] = u_at + n_col
+        _scene_env(
+            b, fout[O_Y], fout[O_V], iout[I_LANE], n_lanes, with_lane_position, fp, sint, sflt,
+            iout[I_LANE_POS], iout[I_STATE],
+        )  # fmt: skip
+        _reward_env(b, vb, fp, effort_table, sint, fout, iout, bout)
+    return 0
 
 
 @nb.njit(cache=True, nogil=True)
