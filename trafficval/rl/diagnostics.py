@@ -135,20 +135,30 @@ class TopStateTracker:
         self.n_snapshot = int(n_snapshot)
         self._parts: list[tuple[IntArray, IntArray, FloatArray, npt.NDArray[np.bool_]]] = []
         self._pending: list[tuple[IntArray, IntArray, FloatArray]] = []
+        # the per-step log: a buffer filled by one compiled call per step
+        self._log = (np.empty(1 << 16, np.int64), np.empty(1 << 16, np.int64), np.empty(1 << 16))
+        self._n_log = 0
 
     def record(
         self, states: IntArray, counts: IntArray, visits: IntArray, entropy: FloatArray
     ) -> None:
         """After a global step: its distinct visited ``states``, their ``counts`` in it,
-        K(s) after it and the ``entropy`` of π(·|s) after the update (copied)."""
-        sel = visits - counts < self.cap_visits
-        self._pending.append(
-            (
-                np.array(states[sel], dtype=np.int64),
-                np.array(visits[sel], dtype=np.int64),
-                np.array(entropy[sel], dtype=np.float64),
-            )
+        the table K (all states, after the step) and the ``entropy`` of π(·|s) after the
+        update (copied)."""
+        from trafficval.rl.kernels import log_visits  # numba: only when training
+
+        if self._n_log + states.shape[0] > self._log[0].shape[0]:
+            self._flush_log()
+        self._n_log = log_visits(
+            states, counts, visits, entropy, self.cap_visits, *self._log, self._n_log
         )
+
+    def _flush_log(self) -> None:
+        n = self._n_log
+        if n:
+            self._pending.append((self._log[0][:n].copy(), self._log[1][:n].copy(),
+                                  self._log[2][:n].copy()))  # fmt: skip
+        self._n_log = 0
 
     def end_episode(self, policy: FloatArray, visits: IntArray) -> None:
         """Log the most visited states (and consolidate the per-step log)."""
@@ -162,6 +172,8 @@ class TopStateTracker:
         self._flush(step=False)
 
     def _flush(self, *, step: bool) -> None:
+        if step:
+            self._flush_log()
         if not self._pending:
             return
         s = np.concatenate([p[0] for p in self._pending])

@@ -304,8 +304,7 @@ class JaakkolaLearner:
         self._G = 1.0  # Π γ within the current epoch
         self._W = np.zeros(B)  # Σ G·δ_b within the current epoch
         self._t = 0
-        self._rsum = 0.0
-        self._nr = 0
+        self._rsum_n = np.zeros(2)  # Σ r and the number of rewards so far
         self._dirty = False
         self._eps = float(self.config.epsilon)
         self._tol = float(self.config.tie_tolerance)
@@ -391,9 +390,9 @@ class JaakkolaLearner:
         Cost O(U·(A+1)·B) for U distinct states in ``states``, independent of |S|.
         """
         B, A, S = self.n_traces, self.n_actions, self.n_states
-        s = np.asarray(states)
-        a = np.asarray(actions)
-        r = np.asarray(rewards, dtype=np.float64)
+        s = np.ascontiguousarray(states)
+        a = np.ascontiguousarray(actions)
+        r = np.ascontiguousarray(rewards, dtype=np.float64)
         if s.shape != (B,) or a.shape != (B,) or r.shape != (B,):
             raise ValueError(
                 f"states, actions and rewards must have shape ({B},), got "
@@ -401,29 +400,27 @@ class JaakkolaLearner:
             )
         if s.dtype.kind not in "iu" or a.dtype.kind not in "iu":
             raise ValueError(f"states and actions must be integer arrays, got {s.dtype}, {a.dtype}")
-        rsum = float(r.sum())
-        if not math.isfinite(rsum):
-            raise ValueError("rewards must be finite")
-        if a.min() < 0 or a.max() >= A:
-            raise ValueError(f"actions must be in [0, {A}), got values in [{a.min()}, {a.max()}]")
-
-        if s.min() < 0 or s.max() >= S:
-            raise ValueError(f"states must be in [0, {S}), got values in [{s.min()}, {s.max()}]")
-
-        # 1. average reward (shared), then steps 2-5 and the store back in one kernel
+        # 1. average reward (shared), then steps 2-5 and the store back in one kernel,
+        # which checks the ranges and the rewards before it changes anything
         t = self._t + 1
         gamma = self._gamma(t)
-        self._rsum += rsum
-        self._nr += B
-        delta = r - self._rsum / self._nr
         with self._lock:
-            self._n_last = self._kernels.observe_step(
-                np.ascontiguousarray(s, dtype=np.int64),
-                np.ascontiguousarray(a, dtype=np.int64),
-                delta, gamma, self._G, self._W, self._e, self._eps, self._tol,
+            n = self._kernels.observe_step(
+                s if s.dtype == np.int64 else s.astype(np.int64),
+                a if a.dtype == np.int64 else a.astype(np.int64),
+                r, self._rsum_n, gamma, self._G, self._W, self._e, self._eps, self._tol,
                 self._val, self._bh, self._k, self._pi, self._legal, self._ep, self._P, self._M,
                 self._avg_sum, self._avg_n, self._last_s, self._last_c, self._last_h,
             )  # fmt: skip
+        if n < 0:
+            raise ValueError(
+                {
+                    -1: f"states must be in [0, {S}), got values in [{s.min()}, {s.max()}]",
+                    -2: f"actions must be in [0, {A}), got values in [{a.min()}, {a.max()}]",
+                    -3: "rewards must be finite",
+                }[n]
+            )
+        self._n_last = n
         G1 = self._G * gamma
         self._G = G1
         self._t = t
@@ -531,7 +528,8 @@ class JaakkolaLearner:
     @property
     def average_reward(self) -> float:
         """R: mean of all rewards observed so far (0.0 before the first step)."""
-        return self._rsum / self._nr if self._nr else 0.0
+        total, n = self._rsum_n
+        return float(total / n) if n else 0.0
 
     @property
     def t(self) -> int:

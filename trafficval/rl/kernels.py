@@ -19,7 +19,8 @@ import numpy as np
 def observe_step(
     s: np.ndarray,
     a: np.ndarray,
-    delta: np.ndarray,
+    r: np.ndarray,
+    rsum: np.ndarray,
     gamma: float,
     G: float,
     W: np.ndarray,
@@ -42,7 +43,11 @@ def observe_step(
 ) -> int:
     """One global step for B traces, in place on the learner's tables.
 
-    ``s``, ``a``, ``delta``: per trace state, action and r_b - R. ``G``, ``W``: the
+    ``s``, ``a``, ``r``: per trace state, action and reward; ``rsum`` = [Σ r, n] of all
+    rewards so far, updated here (step 1: R = Σ r / n after this step's rewards, and
+    δ_b = r_b - R). Nothing is changed, and a negative code returned, if a state is
+    outside the table (-1), an action outside [0, A) (-2) or a reward not finite (-3).
+    ``G``, ``W``: the
     current epoch's Π γ and Σ G·δ_b *before* this step; ``val`` (S, A+1) q̂ and v̂,
     ``bh`` (S, A+1, B) scaled traces, ``k`` (S, A+1) counts, ``pi`` (S, A), ``legal``
     (S, A), ``ep`` (S,) epoch of the last touch, ``P``/``M`` the epoch transfer factors.
@@ -52,8 +57,23 @@ def observe_step(
     entropy (nats) of π(·|s) after the update.
     """
     B = s.shape[0]
-    A = pi.shape[1]
+    S, A = pi.shape
     A1 = A + 1
+    total = 0.0
+    for b in range(B):
+        if s[b] < 0 or s[b] >= S:
+            return -1
+        if a[b] < 0 or a[b] >= A:
+            return -2
+        total += r[b]
+    if not np.isfinite(total):
+        return -3
+    rsum[0] += total
+    rsum[1] += B
+    R = rsum[0] / rsum[1]
+    delta = np.empty(B)
+    for b in range(B):
+        delta[b] = r[b] - R
     order = np.argsort(s, kind="mergesort")
     G1 = G * gamma
     inv_G1 = 1.0 / G1
@@ -173,3 +193,51 @@ def sample_actions(pi: np.ndarray, s: np.ndarray, u: np.ndarray, out: np.ndarray
                 n += 1
         out[i] = n
     return -1
+
+
+@nb.njit(cache=True, nogil=True)
+def log_visits(
+    states: np.ndarray,
+    counts: np.ndarray,
+    visits: np.ndarray,
+    entropy: np.ndarray,
+    cap: int,
+    out_s: np.ndarray,
+    out_k: np.ndarray,
+    out_h: np.ndarray,
+    n: int,
+) -> int:
+    """Append (state, K(s), entropy) at ``n`` for the step's states with K(s) - count < cap.
+
+    :meth:`trafficval.rl.diagnostics.TopStateTracker.record`; the caller guarantees room
+    for all of ``states``. Returns the new length.
+    """
+    for j in range(states.shape[0]):
+        st = states[j]
+        k = visits[st]
+        if k - counts[j] < cap:
+            out_s[n] = st
+            out_k[n] = k
+            out_h[n] = entropy[j]
+            n += 1
+    return n
+
+
+@nb.njit(cache=True, nogil=True)
+def add_learner_terms(
+    total: np.ndarray,
+    collision: np.ndarray,
+    speed: np.ndarray,
+    distance: np.ndarray,
+    effort: np.ndarray,
+    n_learners: int,
+    sums: np.ndarray,
+) -> None:
+    """``sums`` += the sums of the reward and its four terms over columns ``0..L-1``."""
+    for b in range(total.shape[0]):
+        for i in range(n_learners):
+            sums[0] += total[b, i]
+            sums[1] += collision[b, i]
+            sums[2] += speed[b, i]
+            sums[3] += distance[b, i]
+            sums[4] += effort[b, i]

@@ -291,6 +291,8 @@ def train_level(
     LevelResult
         The policy (probs, visits, q, v, metadata) and the diagnostics.
     """
+    from trafficval.rl.kernels import add_learner_terms  # numba: only when training
+
     check_training(config)
     t0 = time.perf_counter()
     tr = config.train
@@ -342,14 +344,10 @@ def train_level(
             r = res.reward[:, :L].reshape(-1)
             learner.observe(s, a, r)
             us, cnt, h = learner.last_visited
-            tracker.record(us, cnt, learner.visits[us], h)
+            tracker.record(us, cnt, learner.visits, h)
             terms = res.terms
-            sums += (
-                r.sum(),
-                terms.collision[:, :L].sum(),
-                terms.speed[:, :L].sum(),
-                terms.distance[:, :L].sum(),
-                terms.effort[:, :L].sum(),
+            add_learner_terms(
+                terms.total, terms.collision, terms.speed, terms.distance, terms.effort, L, sums
             )
             if t % NEIGHBOUR_EVERY == 0:
                 n_o, n_v = neighbours.count(sim)
