@@ -146,15 +146,16 @@ def sample_acceleration(
     """Acceleration (m/s^2) the simulator applies for each action over one step.
 
     maintain N(0, sd); (de)accelerate U[low, high] with sign; hard +-(base + |N(0, sd)|);
-    lane changes keep the speed (0). One draw of each kind per vehicle keeps the
-    random stream independent of the action mix order.
+    lane changes keep the speed (0). Every vehicle takes one standard normal z (maintain
+    uses z, hard |z|: a vehicle takes one action, so one draw serves both) and one
+    uniform, whatever its action: the random streams do not depend on the action mix,
+    so changing one vehicle's action leaves every other vehicle's draws as they were.
     """
     act = np.asarray(actions, dtype=np.int64)
     n = act.shape
-    normals = rng.standard_normal((*n, 2))  # one call: (maintain, hard) per vehicle
+    normal = rng.standard_normal(n)
     uniform = rng.uniform(config.accel_low_mps2, config.accel_high_mps2, n)
-    normal = normals[..., 0]
-    hard = config.hard_base_mps2 + np.abs(normals[..., 1]) * config.hard_sd_mps2
+    hard = config.hard_base_mps2 + np.abs(normal) * config.hard_sd_mps2
     out = np.zeros(n, dtype=np.float64)
     out = np.where(act == Action.MAINTAIN, normal * config.maintain_sd_mps2, out)
     out = np.where(act == Action.ACCELERATE, uniform, out)

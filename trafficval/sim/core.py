@@ -110,6 +110,7 @@ class _Stream:
         self.buf: FloatArray = np.empty((n, 0))
         self.pos: IntArray = np.zeros(n, dtype=np.int64)
         self.end: IntArray = np.zeros(n, dtype=np.int64)
+        self.sure = 0  # a lower bound of min(end - pos), kept without numpy calls
 
 
 class BatchedGenerator:
@@ -153,14 +154,19 @@ class BatchedGenerator:
 
     def reserve(self, kind: str, need: int) -> tuple[FloatArray, IntArray]:
         """``(buf, pos)`` of ``kind`` ("random" or "normal") with >= ``need`` unused values
-        per env at ``buf[b, pos[b]:]``; a consumer advances ``pos`` (in place) by what it used.
+        per env at ``buf[b, pos[b]:]``; a consumer advances ``pos`` (in place) by what it
+        used, at most ``need``.
 
         Envs with fewer left get ``max(block, need)`` fresh values from their generator
         after their unused ones; the others keep theirs (shifted to the row's start).
         """
         st = self._streams[kind]
+        if st.sure >= need:  # the consumer takes at most ``need``
+            st.sure -= need
+            return st.buf, st.pos
         left = st.end - st.pos
         if left.size == 0 or left.min() >= need:
+            st.sure = int(left.min(initial=0)) - need
             return st.buf, st.pos
         short = left < need
         fresh = max(self.block, int(need))
@@ -178,6 +184,7 @@ class BatchedGenerator:
         st.buf = buf
         st.pos[:] = 0  # in place: kernels hold this array
         st.end[:] = new_end
+        st.sure = int(new_end.min()) - need
         return st.buf, st.pos
 
     def _take(self, kind: str, size: Any) -> FloatArray:
@@ -466,6 +473,9 @@ class BatchedSim:
         self.y: FloatArray = np.zeros(shape)
         self.v: FloatArray = np.zeros(shape)
         self.lane: IntArray = np.ones(shape, dtype=np.int64)
+        # rows of every env by (lane, position), kept by the kernels: it makes the next
+        # step's sorts nearly linear (speed only, the results do not depend on it)
+        self._lane_order: IntArray = np.tile(np.arange(self.n_vehicles), (self.n_envs, 1))
         self._generators: list[np.random.Generator] = []
         self._brng = BatchedGenerator([])
         self.observation: Observation
@@ -658,7 +668,7 @@ class BatchedSim:
                         f"external must hold {cols.shape[1]} actions per env, got shape {ext.shape}"
                     )
                 ext = np.ascontiguousarray(ext.reshape(cols.shape))
-        nbuf, npos = self._brng.reserve("normal", 2 * N)
+        nbuf, npos = self._brng.reserve("normal", N)
         ubuf, upos = self._brng.reserve("random", (n_policies + 2) * N)
         fout = np.empty((kernels.N_FOUT, B, N))
         iout = np.empty((kernels.N_IOUT, B, N), np.int64)
@@ -671,7 +681,7 @@ class BatchedSim:
                 given, ext, cols, self.external, self.assignment, kinds, slots, tables, cdfs,
                 self.observation.states, nbuf, npos, ubuf, upos, self.y, self.v, self.lane,
                 self.sim.n_lanes, self.spaces.lane_position, self._fp, EFFORT, fout, iout,
-                bout, vbar, sint, sflt,
+                bout, vbar, sint, sflt, self._lane_order,
             )  # fmt: skip
         if status == 1:
             raise ValueError(f"action ids must be in 0..{len(Action) - 1}")
@@ -704,7 +714,7 @@ class BatchedSim:
         with kernels.PARALLEL_LOCK:
             kernels.ring_scene(
                 self.y, self.v, self.lane, self.sim.n_lanes, self.spaces.lane_position,
-                self._fp, sint, sflt, lane_pos, states,
+                self._fp, sint, sflt, lane_pos, states, self._lane_order,
             )  # fmt: skip
         return _observation(sint, sflt, lane_pos, states)
 

@@ -85,9 +85,15 @@ __all__ = ["PARALLEL_LOCK", "inverse_cdf", "ring_scene", "step"]
 
 
 @nb.njit(cache=True, nogil=True)
-def _group_lanes(lane_b: np.ndarray, n_lanes: int, rows: np.ndarray, starts: np.ndarray) -> None:
-    """``rows``: the rows of one environment grouped by lane (row order within a lane);
-    ``starts[ln]:starts[ln + 1]`` the group of lane ``ln`` (0 .. n_lanes + 1)."""
+def _group_lanes(
+    lane_b: np.ndarray, n_lanes: int, hint: np.ndarray, rows: np.ndarray, starts: np.ndarray
+) -> None:
+    """``rows``: the rows of one environment grouped by lane, in ``hint`` order within a
+    lane; ``starts[ln]:starts[ln + 1]`` the group of lane ``ln`` (0 .. n_lanes + 1).
+
+    ``hint`` is any permutation of the rows; the last step's order by (lane, position)
+    makes the sorts that follow nearly linear.
+    """
     n = lane_b.shape[0]
     for ln in range(n_lanes + 3):
         starts[ln] = 0
@@ -96,7 +102,8 @@ def _group_lanes(lane_b: np.ndarray, n_lanes: int, rows: np.ndarray, starts: np.
     for ln in range(n_lanes + 2):
         starts[ln + 1] += starts[ln]
     fill = starts[:-1].copy()
-    for i in range(n):
+    for j in range(n):
+        i = hint[j]
         ln = lane_b[i]
         rows[fill[ln]] = i
         fill[ln] += 1
@@ -104,12 +111,13 @@ def _group_lanes(lane_b: np.ndarray, n_lanes: int, rows: np.ndarray, starts: np.
 
 @nb.njit(cache=True, nogil=True)
 def _sort_lane(rows: np.ndarray, lo: int, hi: int, pos: np.ndarray) -> None:
-    """Stable insertion sort of ``rows[lo:hi]`` by ``pos[row]`` (ties keep row order)."""
+    """Insertion sort of ``rows[lo:hi]`` by (``pos[row]``, row): whatever their order
+    before, equal positions end in row order (a stable sort of rows in row order)."""
     for j in range(lo + 1, hi):
         r = rows[j]
         key = pos[r]
         q = j - 1
-        while q >= lo and pos[rows[q]] > key:
+        while q >= lo and (pos[rows[q]] > key or (pos[rows[q]] == key and rows[q] > r)):
             rows[q + 1] = rows[q]
             q -= 1
         rows[q + 1] = r
@@ -128,8 +136,14 @@ def _scene_env(
     sflt: np.ndarray,
     lane_pos: np.ndarray,
     state: np.ndarray,
+    hint: np.ndarray,
+    order: np.ndarray,
 ) -> None:
-    """Neighbours, classes and state id of every vehicle of ring ``b`` (outputs in place)."""
+    """Neighbours, classes and state id of every vehicle of ring ``b`` (outputs in place).
+
+    ``hint``: any permutation of the rows (speed only; not ``order[b]`` itself);
+    ``order[b]`` receives the rows by (lane, position), the next step's hint.
+    """
     N = y.shape[1]
     ring_m, res_m = fp[F_RING], fp[F_RES]
     sight_m, far_m, close_m, stable_mps = fp[F_SIGHT], fp[F_FAR], fp[F_CLOSE], fp[F_STABLE]
@@ -139,9 +153,9 @@ def _scene_env(
         yy = y[b, i] % ring_m
         yq[i] = yy
         tick[i] = np.int64(np.rint(yy / res_m))
-    rows = np.empty(N, np.int64)
+    rows = order[b]
     starts = np.empty(n_lanes + 3, np.int64)
-    _group_lanes(lane[b], n_lanes, rows, starts)
+    _group_lanes(lane[b], n_lanes, hint, rows, starts)
     # candidates per lane: the rows (copy 1) and their ghosts one lap behind (copy 0) and
     # ahead (copy 2), sorted by (tick, row, copy) as scene.find_neighbours' lexsort does.
     # Only the ghosts that can be a search result are laid out: every query tick lies in
@@ -274,15 +288,21 @@ def ring_scene(
     sflt: np.ndarray,
     lane_pos: np.ndarray,
     state: np.ndarray,
+    order: np.ndarray,
 ) -> None:
     """The scene of every ring (:func:`_scene_env`), parallel over the rings.
 
     ``y``, ``v``, ``lane``: (B, N). Outputs: ``sint`` (3, B, N, 5) neighbour index within
     the env or -1, distance and motion classes; ``sflt`` (2, B, N, 5) gap and closing
-    speed, NaN when absent; ``lane_pos`` and ``state`` (B, N).
+    speed, NaN when absent; ``lane_pos`` and ``state`` (B, N); ``order`` (B, N) the rows
+    by (lane, position).
     """
     for b in nb.prange(y.shape[0]):
-        _scene_env(b, y, v, lane, n_lanes, with_lane_position, fp, sint, sflt, lane_pos, state)
+        hint = np.arange(y.shape[1])
+        _scene_env(
+            b, y, v, lane, n_lanes, with_lane_position, fp, sint, sflt, lane_pos, state, hint,
+            order,
+        )  # fmt: skip
 
 
 @nb.njit(cache=True, nogil=True)
@@ -371,8 +391,8 @@ def _motion_env(
 ) -> None:
     """Acceleration, lanes, kinematics and observed action of ring ``b``.
 
-    Vehicle i takes normals ``2i`` (maintain) and ``2i + 1`` (hard) from ``n_at`` and
-    uniform ``i`` (soft) from ``u_at``: :func:`trafficval.spaces.sample_acceleration`'s
+    Vehicle i takes normal ``i`` (maintain, hard) from ``n_at`` and uniform ``i``
+    (soft) from ``u_at``: :func:`trafficval.spaces.sample_acceleration`'s
     draws; the kinematics are :func:`trafficval.sim.core.advance` over one step, the
     observed action :func:`trafficval.spaces.classify_action`.
     """
@@ -384,15 +404,15 @@ def _motion_env(
     for i in range(N):
         a_id = iout[I_ACT, b, i]
         if a_id == _MAINTAIN:
-            acc = nbuf[b, n_at + 2 * i] * sd_m
+            acc = nbuf[b, n_at + i] * sd_m
         elif a_id == _ACC:
             acc = ubuf[b, u_at + i] * span + low
         elif a_id == _DEC:
             acc = -(ubuf[b, u_at + i] * span + low)
         elif a_id == _HACC:
-            acc = hard_base + abs(nbuf[b, n_at + 2 * i + 1]) * hard_sd
+            acc = hard_base + abs(nbuf[b, n_at + i]) * hard_sd
         elif a_id == _HDEC:
-            acc = -(hard_base + abs(nbuf[b, n_at + 2 * i + 1]) * hard_sd)
+            acc = -(hard_base + abs(nbuf[b, n_at + i]) * hard_sd)
         else:
             acc = 0.0
         fout[O_ACCEL, b, i] = acc
@@ -440,17 +460,19 @@ def _collide_env(
     ring_m: float,
     length_m: float,
     out: np.ndarray,
+    hint: np.ndarray,
+    rows: np.ndarray,
+    starts: np.ndarray,
 ) -> int:
     """Vehicles of env ``b`` that overlap at the end of the step or passed through another.
 
     Per (env, end lane): the rows by end position, doubled with a copy one lap ahead;
     overlapping neighbours (closer than a vehicle length) and inversions of the start
-    positions in the end frame (prefix max / suffix min) are hits. Returns their number.
+    positions in the end frame (prefix max / suffix min) are hits. Returns their number;
+    ``rows``/``starts`` keep the rows by (end lane, end position) (from ``hint`` order).
     """
     N = y1.shape[1]
-    rows = np.empty(N, np.int64)
-    starts = np.empty(n_lanes + 3, np.int64)
-    _group_lanes(lane1[b], n_lanes, rows, starts)
+    _group_lanes(lane1[b], n_lanes, hint, rows, starts)
     for i in range(N):
         out[b, i] = False
     Y = np.empty(2 * N)
@@ -514,6 +536,8 @@ def _replace_env(
     n_lanes: int,
     ring_m: float,
     two_len_m: float,
+    rows1: np.ndarray,
+    starts1: np.ndarray,
 ) -> None:
     """Re-place the ``n_col`` colliders of env ``b`` in place: middle of a drawn lane's
     largest gap.
@@ -522,14 +546,21 @@ def _replace_env(
     ``u_at + j``; it goes to that lane's largest gap, or the whole environment's if that
     one is shorter than ``two_len_m``, at the env's mean speed ``vbar``; the gap is split
     in two halves. Ties go to the first gap in (lane, rank) order, as numpy's argmax.
+    ``rows1``/``starts1``: the rows by (lane, position) before, from :func:`_collide_env`
+    (the vehicles that stay have not moved, so they are still in order).
     """
     N = y.shape[1]
-    keep_lane = np.empty(N, np.int64)
-    for i in range(N):
-        keep_lane[i] = 0 if collided[b, i] else lane[b, i]  # lane 0: not kept
     rows = np.empty(N, np.int64)
-    starts = np.empty(n_lanes + 3, np.int64)
-    _group_lanes(keep_lane, n_lanes, rows, starts)
+    starts = np.zeros(n_lanes + 3, np.int64)
+    p = 0
+    for ln in range(1, n_lanes + 1):
+        starts[ln] = p
+        for j in range(starts1[ln], starts1[ln + 1]):
+            r = rows1[j]
+            if not collided[b, r]:
+                rows[p] = r
+                p += 1
+    starts[n_lanes + 1] = p
     cap = N + n_col + 1
     G = np.full((n_lanes, cap), -np.inf)
     R = np.zeros((n_lanes, cap))
@@ -541,7 +572,6 @@ def _replace_env(
         if k == 0:
             G[ln - 1, 0] = ring_m  # an empty lane is one gap of a whole lap
             continue
-        _sort_lane(rows, lo, hi, yb)
         for j in range(k):
             yj = yb[rows[lo + j]]
             if k == 1:
@@ -645,6 +675,7 @@ def step(
     vbar: np.ndarray,
     sint: np.ndarray,
     sflt: np.ndarray,
+    order: np.ndarray,
 ) -> int:
     """One decision step of every ring, parallel over the rings (outputs in place).
 
@@ -655,9 +686,9 @@ def step(
     ``ext`` (B, k) the actions of the external vehicles at columns ``ext_cols`` (B, k);
     ``external`` (B, N) the vehicles that must have one. Returns :func:`_impose`'s code:
     0, or the reason nothing was done. The draws: per
-    step and ring, 2N normals from ``nbuf[b, npos[b]:]`` and, from ``ubuf[b, upos[b]:]``,
+    step and ring, N normals from ``nbuf[b, npos[b]:]`` and, from ``ubuf[b, upos[b]:]``,
     N uniforms per policy driver, N for the motion and one per collider; the caller
-    guarantees ``(len(kinds) + 2) * N`` uniforms and 2N normals are buffered, and the
+    guarantees ``(len(kinds) + 2) * N`` uniforms and N normals are buffered, and the
     positions advance by what was used. Output blocks as the ``O_``, ``I_``, ``B_`` and
     ``S_`` constants lay them out.
     """
@@ -674,9 +705,11 @@ def step(
         )
         _motion_env(b, nbuf, n_at, ubuf, u_at, y0, v0, lane0, n_lanes, fp, fout, iout, bout)
         u_at += N
+        rows1 = np.empty(N, np.int64)
+        starts1 = np.empty(n_lanes + 3, np.int64)
         n_col = _collide_env(
             b, fout[O_Y1], fout[O_DISP], iout[I_LANE1], n_lanes, ring_m, length_m,
-            bout[B_COLLIDED],
+            bout[B_COLLIDED], order[b], rows1, starts1,
         )  # fmt: skip
         total = 0.0
         for i in range(N):
@@ -689,13 +722,13 @@ def step(
         if n_col:
             _replace_env(
                 b, n_col, bout[B_COLLIDED], fout[O_Y], fout[O_V], iout[I_LANE], vb, ubuf, u_at,
-                n_lanes, ring_m, two_len_m,
+                n_lanes, ring_m, two_len_m, rows1, starts1,
             )  # fmt: skip
-        npos[b] = n_at + 2 * N
+        npos[b] = n_at + N
         upos[b] = u_at + n_col
         _scene_env(
             b, fout[O_Y], fout[O_V], iout[I_LANE], n_lanes, with_lane_position, fp, sint, sflt,
-            iout[I_LANE_POS], iout[I_STATE],
+            iout[I_LANE_POS], iout[I_STATE], rows1, order,
         )  # fmt: skip
         _reward_env(b, vb, fp, effort_table, sint, fout, iout, bout)
     return 0
