@@ -241,3 +241,33 @@ def add_learner_terms(
             sums[2] += speed[b, i]
             sums[3] += distance[b, i]
             sums[4] += effort[b, i]
+
+
+@nb.njit(cache=True, nogil=True)
+def visited_entropy(pi: np.ndarray, visits: np.ndarray) -> tuple[float, float]:
+    """Mean entropy (nats) of π(·|s) over the states with K(s) > 0, and its K-weighted mean.
+
+    One pass over the table (:func:`trafficval.rl.diagnostics.entropy_rows` and
+    :func:`~trafficval.rl.diagnostics.weighted_entropy` of the visited rows, 0 ln 0 = 0):
+    the trainer's per-episode diagnostics. NaN for both if nothing was visited.
+    """
+    n = 0
+    h_sum = 0.0
+    hk_sum = 0.0
+    k_sum = 0.0
+    for s in range(pi.shape[0]):
+        k = visits[s]
+        if k <= 0:
+            continue
+        h = 0.0
+        for x in range(pi.shape[1]):
+            p = pi[s, x]
+            if p > 0.0:
+                h -= p * np.log(p)
+        n += 1
+        h_sum += h
+        hk_sum += h * k
+        k_sum += k
+    if n == 0:
+        return np.nan, np.nan
+    return h_sum / n, hk_sum / k_sum

@@ -291,7 +291,7 @@ def train_level(
     LevelResult
         The policy (probs, visits, q, v, metadata) and the diagnostics.
     """
-    from trafficval.rl.kernels import add_learner_terms  # numba: only when training
+    from trafficval.rl.kernels import add_learner_terms, visited_entropy  # numba: training only
 
     check_training(config)
     t0 = time.perf_counter()
@@ -362,6 +362,9 @@ def train_level(
         tracker.end_episode(learner.policy, learner.visits)
         mean = sums / (SPE * T)
         visits = learner.visits
+        # one compiled pass (numpy's vectorised log over the table here made every later
+        # step of the loop measurably slower on the reference machine; cause not found)
+        h_visited, h_weighted = visited_entropy(learner.policy, visits)
         stats.append(
             EpisodeStats(
                 level=level,
@@ -373,8 +376,8 @@ def train_level(
                 speed_term=float(mean[2]),
                 distance_term=float(mean[3]),
                 effort_term=float(mean[4]),
-                entropy_visited=learner.policy_entropy(),
-                entropy_weighted=weighted_entropy(learner.policy, visits),
+                entropy_visited=h_visited,
+                entropy_weighted=h_weighted,
                 visited_states=int(np.count_nonzero(visits)),
                 learner_neighbour_share=ep_other / ep_visible if ep_visible else math.nan,
                 average_reward=learner.average_reward,
