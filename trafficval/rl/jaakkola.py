@@ -429,7 +429,7 @@ class JaakkolaLearner:
             self._close_epoch()
 
     def materialize(self) -> None:
-        """Bring every stored pair and state to the current step (O(S·(A+1)·B)).
+        """Bring every stored pair and state to the current step (O(visited·(A+1)·B)).
 
         Closes the current epoch and converts every state to the new one, in which G = 1 and
         W = 0, so that the stored arrays are exactly Q, V and β. Cheap if nothing changed.
@@ -437,17 +437,17 @@ class JaakkolaLearner:
         if not self._dirty:
             return
         self._close_epoch()
-        ep = self._ep
-        Pe = self._P[ep]
-        Me = self._M[ep]  # (S, B)
-        # chunk over states to bound temporaries
-        S = self.n_states
-        step = 1 << 14
-        for i in range(0, S, step):
-            sl = slice(i, min(S, i + step))
-            bh = self._bh[sl]
-            self._val[sl] += np.matmul(bh, Me[sl, :, None])[:, :, 0]
-            bh *= Pe[sl, None, None]
+        # only states ever visited hold traces (the others are all zeros and stay so);
+        # chunks bound the temporaries
+        touched = np.flatnonzero(self._k[:, self.n_actions] > 0)
+        step = 1 << 13
+        for i in range(0, touched.size, step):
+            idx = touched[i : i + step]
+            ep = self._ep[idx]
+            bh = self._bh[idx]
+            self._val[idx] += np.matmul(bh, self._M[ep][:, :, None])[:, :, 0]
+            bh *= self._P[ep][:, None, None]
+            self._bh[idx] = bh
         # restart the epoch bookkeeping: everything is now in epoch 0 with G = 1, W = 0
         self._ep[:] = 0
         self._P = np.ones(64)
