@@ -100,3 +100,37 @@ def test_policy_driver_is_the_inverse_cdf_of_its_table() -> None:
     np.testing.assert_array_equal(got[0, :5], np.arange(5))
     with pytest.raises(IndexError):
         driver.act(np.array([len(probs)]), np.random.default_rng(0))
+
+
+def test_kept_lane_order_is_only_a_hint() -> None:
+    """The rows' order kept between steps speeds the sorts up; any order gives the same run."""
+    sp = SpacesConfig()
+    sim = SimConfig()
+    a, b = pair(3, sp, sim, seed=11)
+    rng = np.random.default_rng(0)
+    for t in range(25):
+        b._lane_order[:] = np.array([rng.permutation(sim.n_vehicles) for _ in range(3)])
+        ra, rb = a.step(), b.step()
+        for name in STEP_FIELDS:
+            np.testing.assert_array_equal(getattr(ra, name), getattr(rb, name), err_msg=name)
+        assert_same(a, b, f"step {t}: ")
+
+
+def test_seam_and_tie_scenes_identical() -> None:
+    """Many vehicles within a tick (0.1 mm) of each other and of both ends of the ring:
+    the compiled scene, which lays out only the ghosts a search can return, gives the
+    shared definition's neighbours (find_neighbours with its full ghost copies)."""
+    sp = SpacesConfig(n_lanes=3)
+    sim = dataclasses.replace(SimConfig(), n_lanes=3, n_vehicles=30)
+    L = sim.road_length_m
+    rng = np.random.default_rng(4)
+    spots = np.array([0.0, 1e-9, 3e-5, 4.9e-5, 5.1e-5, L - 1e-9, L - 3e-5, L - 5e-5, 7.0])
+    a, b = pair(2, sp, sim, seed=5)
+    for trial in range(40):
+        y = rng.choice(spots, (2, 30)) + rng.choice([0.0, 0.0, 2e-5], (2, 30))
+        y = np.where(y >= L, y - L, y)
+        v = rng.uniform(sim.v_min_mps, sim.v_max_mps, (2, 30))
+        lane = rng.integers(1, 4, (2, 30))
+        a.set_state(y, v, lane)
+        b.set_state(y, v, lane)
+        assert_same(a, b, f"trial {trial}: ")

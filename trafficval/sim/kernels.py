@@ -11,8 +11,9 @@ the bit, and the tests require identical runs:
 
 * :func:`_scene_env` is :func:`trafficval.scene.find_neighbours` with ``ring_length_m``
   (candidates with ghost copies one lap behind and ahead, positions as 0.1 mm ticks,
-  ties broken by row) followed by :func:`trafficval.spaces.observe`, so the simulator
-  and the NGSIM ingest share one definition of a neighbour and a state;
+  ties in ticks broken by the order by position, then row) followed by
+  :func:`trafficval.spaces.observe`, so the simulator and the NGSIM ingest share one
+  definition of a neighbour and a state;
 * :func:`_choose_env` is :meth:`trafficval.sim.core.BatchedSim.choose` for the level-0
   rule (a table of actions by state) and tabular policies (inverse CDF);
 * :func:`_motion_env` is :func:`trafficval.spaces.sample_acceleration` (from the same
@@ -157,7 +158,7 @@ def _scene_env(
     starts = np.empty(n_lanes + 3, np.int64)
     _group_lanes(lane[b], n_lanes, hint, rows, starts)
     # candidates per lane: the rows (copy 1) and their ghosts one lap behind (copy 0) and
-    # ahead (copy 2), sorted by (tick, row, copy) as scene.find_neighbours' lexsort does.
+    # ahead (copy 2), sorted by (tick, rank, copy) as below.
     # Only the ghosts that can be a search result are laid out: every query tick lies in
     # [0, t_max] while copy-0 ticks are <= 0 and copy-2 ticks >= every query tick, so a
     # "last candidate <= tick" is a row or the greatest copy 0 (the ghosts of the lane's
@@ -169,6 +170,7 @@ def _scene_env(
             t_max = tick[i]
     ct = np.empty(3 * N, np.int64)
     cr = np.empty(3 * N, np.int64)
+    ck = np.empty(3 * N, np.int64)
     cc = np.empty(3 * N, np.int64)
     cy = np.empty(3 * N)
     c_lo = np.zeros(n_lanes + 2, np.int64)
@@ -189,11 +191,11 @@ def _scene_env(
         for j in range(j0, hi):
             r = rows[j]
             yy = yq[r] - ring_m
-            cy[p], ct[p], cr[p], cc[p] = yy, np.int64(np.rint(yy / res_m)), r, 0
+            cy[p], ct[p], cr[p], ck[p], cc[p] = yy, np.int64(np.rint(yy / res_m)), r, j, 0
             p += 1
         for j in range(lo, hi):
             r = rows[j]
-            cy[p], ct[p], cr[p], cc[p] = yq[r], tick[r], r, 1
+            cy[p], ct[p], cr[p], ck[p], cc[p] = yq[r], tick[r], r, j, 1
             p += 1
         # copy 2: the ghosts up to t_max and those tied with the first one above it
         t_stop = np.int64(-1)
@@ -205,21 +207,24 @@ def _scene_env(
                 break
             if t2 > t_max:
                 t_stop = t2
-            cy[p], ct[p], cr[p], cc[p] = yy, t2, r, 2
+            cy[p], ct[p], cr[p], ck[p], cc[p] = yy, t2, r, j, 2
             p += 1
         c_hi[ln] = p
-        # insertion sort by (tick, row, copy): the three blocks are already sorted by
-        # position, so this only fixes rare ties and the seam (near linear)
+        # insertion sort by (tick, rank, copy), the rank being the row's place in the
+        # lane by (position, row): the order of find_neighbours' lexsort on the rows
+        # sorted by (env, lane, position), as the numpy core passes them. The three
+        # blocks are already sorted by position: this only fixes ties and the seam.
         base = c_lo[ln]
         for q0 in range(base + 1, p):
-            t0, r0, k0, y0 = ct[q0], cr[q0], cc[q0], cy[q0]
+            t0, r0, j0, k0, y0 = ct[q0], cr[q0], ck[q0], cc[q0], cy[q0]
             q = q0 - 1
             while q >= base and (
-                ct[q] > t0 or (ct[q] == t0 and (cr[q] > r0 or (cr[q] == r0 and cc[q] > k0)))
+                ct[q] > t0 or (ct[q] == t0 and (ck[q] > j0 or (ck[q] == j0 and cc[q] > k0)))
             ):
-                ct[q + 1], cr[q + 1], cc[q + 1], cy[q + 1] = ct[q], cr[q], cc[q], cy[q]
+                ct[q + 1], cr[q + 1], ck[q + 1] = ct[q], cr[q], ck[q]
+                cc[q + 1], cy[q + 1] = cc[q], cy[q]
                 q -= 1
-            ct[q + 1], cr[q + 1], cc[q + 1], cy[q + 1] = t0, r0, k0, y0
+            ct[q + 1], cr[q + 1], ck[q + 1], cc[q + 1], cy[q + 1] = t0, r0, j0, k0, y0
     # first candidate with tick > the vehicle's own, in the lanes left, same, right:
     # vehicles of a lane in position order, one pointer per target lane (a merge)
     ub = np.full((N, 3), -1, np.int64)
