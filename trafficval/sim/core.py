@@ -35,15 +35,20 @@ vehicle of every environment:
    re-placement), D from the front slot of the new state, E from the chosen action.
 
 Random numbers come from one :class:`numpy.random.Generator` per environment,
-spawned from ``SeedSequence(seed)``; environment ``b`` draws only from its own
-generator, so its trajectory does not depend on how many environments run beside it.
+spawned from ``SeedSequence(seed)``, and its two children (one stream of standard
+normals, one of uniforms; :class:`BatchedGenerator`); environment ``b`` draws only from
+its own, so its trajectory does not depend on how many environments run beside it. Per
+step and environment the uniform stream serves, in this order, N values per tabular
+policy driver, N for the motion and one per collider (its lane); the normal stream N
+(one per vehicle, for maintain and hard actions). The placement of a new episode comes
+from the environment's generator itself.
 
-The hot path has no Python loop over vehicles: each part of a step is one compiled
-kernel (:mod:`trafficval.sim.kernels`: motion and collisions, re-placement, scene,
-reward) that loops over the vehicles of each environment, sorted per (env, lane), and
-the draws come from per-environment buffers (:class:`BatchedGenerator`), so a step is
-a handful of calls. ``tests/numpy_core.py`` keeps the same step written with numpy
-calls over all environments at once; the tests require identical runs from both.
+The hot path has no Python loop over vehicles: a step is one compiled kernel
+(:func:`trafficval.sim.kernels.step`: actions, motion, collisions, re-placement, scene,
+reward), parallel over the environments, looping over the vehicles of each environment
+sorted per lane, and consuming the buffered draws. ``tests/numpy_core.py`` keeps the
+same step written with numpy calls over all environments at once; the tests require
+identical runs from both.
 """
 
 from __future__ import annotations
