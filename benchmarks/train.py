@@ -1,6 +1,6 @@
 """Training benchmark: learner decision-steps/s and the wall time of the default training.
 
-Run: ``python benchmarks/train.py`` (the full default training, ~6 min on a 2-core
+Run: ``python benchmarks/train.py`` (the full default training, ~3 min on a 2-core
 machine) or ``python benchmarks/train.py --quick`` (a tenth of the episodes of every
 level; the full wall time is extrapolated from the per-episode times). ``--envs``,
 ``--learners`` and ``--episodes`` override ``train.n_envs``, ``train.learners_per_env``

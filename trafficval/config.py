@@ -141,11 +141,11 @@ class TrainConfig:
     a re-placement of the traffic; the traces carry over (a continuing task).
 
     Defaults (measured, ``benchmarks/train.py``): 12 rings x 8 learners = 96 traces
-    (1.0 GiB of traces over the 177,147 states; throughput is the same as with 16
-    rings, the sim being ~75 % of the time, and fewer traces give more policy updates
-    per learner step); 200 episodes of 200 s = 3.8 M learner steps per level, after
-    which the reward curves of all three levels have flattened; ~5.5 min for the
-    three levels on a 2-core machine, margin for a busy one within 10 min.
+    (1.0 GiB of traces over the 177,147 states; the simulator is ~70 % of a step, the
+    learner's cost per step grows with the number of traces, and fewer traces give
+    more policy updates per learner step); 200 episodes of 200 s = 3.8 M learner steps
+    per level, after which the reward curves of all three levels have flattened;
+    165 s for the three levels on a 2-core machine, margin for a busy one within 10 min.
 
     ``learners_per_env``: a small minority of the vehicles (8 of 125, 6 %), so a
     learner's visible neighbours are level-(k-1) drivers ~95 % of the time while one
