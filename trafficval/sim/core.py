@@ -565,28 +565,37 @@ class BatchedSim:
         ``actions`` (B, N): entries >= 0 are imposed; ``external`` (B, k): the actions of
         the k :data:`EXTERNAL` vehicles of each env, in column order. Validated here.
         """
-        shape = (self.n_envs, self.n_vehicles)
-        if actions is None:
-            given = self._given.copy()
-        else:
-            given = np.array(actions, dtype=np.int64)
-            if given.shape != shape:
-                raise ValueError(f"actions must have shape {shape}, got {given.shape}")
+        given = self._imposed(actions).copy()
         if external is not None:
-            if self._ext_cols is None:
-                raise ValueError("external= needs the same number of external vehicles per env")
-            ext = np.asarray(external, dtype=np.int64)
-            if ext.size != self._ext_cols.size:
-                raise ValueError(
-                    f"external must hold {self._ext_cols.shape[1]} actions per env, "
-                    f"got shape {ext.shape}"
-                )
-            np.put_along_axis(given, self._ext_cols, ext.reshape(self._ext_cols.shape), axis=1)
+            ext, cols = self._external_actions(external)
+            np.put_along_axis(given, cols, ext, axis=1)
         if given.max(initial=0) >= len(Action):
             raise ValueError(f"action ids must be in 0..{len(Action) - 1}")
         if (given[self.external] < 0).any():
             raise ValueError("external vehicles were given no action")
         return given
+
+    def _imposed(self, actions: npt.ArrayLike | None) -> IntArray:
+        """``actions`` as int64 of shape (B, N) (not copied if it is one), -1s if ``None``."""
+        if actions is None:
+            return self._given
+        given = np.asarray(actions, dtype=np.int64)
+        shape = (self.n_envs, self.n_vehicles)
+        if given.shape != shape:
+            raise ValueError(f"actions must have shape {shape}, got {given.shape}")
+        return given
+
+    def _external_actions(self, external: npt.ArrayLike) -> tuple[IntArray, IntArray]:
+        """``(actions, columns)``, both (B, k): the external vehicles' actions and columns."""
+        cols = self._ext_cols
+        if cols is None:
+            raise ValueError("external= needs the same number of external vehicles per env")
+        ext = np.asarray(external, dtype=np.int64)
+        if ext.size != cols.size:
+            raise ValueError(
+                f"external must hold {cols.shape[1]} actions per env, got shape {ext.shape}"
+            )
+        return np.ascontiguousarray(ext.reshape(cols.shape)), cols
 
     def choose(self, given: IntArray) -> IntArray:
         """Actions of every vehicle: the given ones (>= 0), the rest from the drivers.
@@ -660,19 +669,9 @@ class BatchedSim:
         if kinds.size == 0 and self.drivers:  # a driver the kernel cannot run
             given = self.choose(self.given_actions(actions, external))
         else:
-            given = self._given if actions is None else np.asarray(actions, dtype=np.int64)
-            if given.shape != (B, N):
-                raise ValueError(f"actions must have shape {(B, N)}, got {given.shape}")
+            given = self._imposed(actions)
             if external is not None:
-                if self._ext_cols is None:
-                    raise ValueError("external= needs the same number of external vehicles per env")
-                cols = self._ext_cols
-                ext = np.asarray(external, dtype=np.int64)
-                if ext.size != cols.size:
-                    raise ValueError(
-                        f"external must hold {cols.shape[1]} actions per env, got shape {ext.shape}"
-                    )
-                ext = np.ascontiguousarray(ext.reshape(cols.shape))
+                ext, cols = self._external_actions(external)
         nbuf, npos = self._brng.reserve("normal", N)
         ubuf, upos = self._brng.reserve("random", (n_policies + 2) * N)
         fout = np.empty((kernels.N_FOUT, B, N))
