@@ -364,16 +364,9 @@ def _choose_env(
                     act[b, i] = tab[states[b, i]]
         elif kinds[k] == K_CDF:
             cdf = cdfs[slots[k]]
-            n_cols = cdf.shape[1]
             for i in range(N):
                 if act[b, i] < 0 and assignment[b, i] == k:
-                    st = states[b, i]
-                    x = ubuf[b, u_at + i]
-                    n = 0
-                    for j in range(n_cols):
-                        if cdf[st, j] <= x:
-                            n += 1
-                    act[b, i] = n
+                    act[b, i] = _inverse_cdf_one(cdf, states[b, i], ubuf[b, u_at + i])
             u_at += N
     return u_at
 
@@ -745,12 +738,15 @@ def inverse_cdf(cdf: np.ndarray, states: np.ndarray, u: np.ndarray, out: np.ndar
 
     ``cdf`` (S, A-1) holds the cumulative probabilities without the last column.
     """
-    n_cols = cdf.shape[1]
     for i in range(states.shape[0]):
-        st = states[i]
-        x = u[i]
-        n = 0
-        for j in range(n_cols):
-            if cdf[st, j] <= x:
-                n += 1
-        out[i] = n
+        out[i] = _inverse_cdf_one(cdf, states[i], u[i])
+
+
+@nb.njit(cache=True, nogil=True)
+def _inverse_cdf_one(cdf: np.ndarray, state: int, u: float) -> int:
+    """``#{j : cdf[state, j] <= u}``: one draw of :func:`inverse_cdf`."""
+    n = 0
+    for j in range(cdf.shape[1]):
+        if cdf[state, j] <= u:
+            n += 1
+    return n
