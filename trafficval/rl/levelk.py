@@ -407,8 +407,9 @@ def train_level(
         "learner_steps": int(learner.t * T),
         "vehicle_steps": int(learner.t * B * N),
         "final_mean_reward": float(tail.mean()),
-        "entropy_visited": float(learner.policy_entropy()),
-        "entropy_weighted": weighted_entropy(learner.policy, visits),
+        # the learner's policy and visits are those of the last episode's end
+        "entropy_visited": stats[-1].entropy_visited,
+        "entropy_weighted": stats[-1].entropy_weighted,
         "learner_neighbour_share": share,
     }
     meta = _policy_metadata(level, config, weights, result_stats, wall, visits, probs, avg_start)
