@@ -28,7 +28,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -138,6 +138,7 @@ class TopStateTracker:
         # the per-step log: a buffer filled by one compiled call per step
         self._log = (np.empty(1 << 16, np.int64), np.empty(1 << 16, np.int64), np.empty(1 << 16))
         self._n_log = 0
+        self._log_visits: Any = None
 
     def record(
         self, states: IntArray, counts: IntArray, visits: IntArray, entropy: FloatArray
@@ -145,11 +146,13 @@ class TopStateTracker:
         """After a global step: its distinct visited ``states``, their ``counts`` in it,
         the table K (all states, after the step) and the ``entropy`` of π(·|s) after the
         update (copied)."""
-        from trafficval.rl.kernels import log_visits  # numba: only when training
-
         if self._n_log + states.shape[0] > self._log[0].shape[0]:
             self._flush_log()
-        self._n_log = log_visits(
+        if self._log_visits is None:
+            from trafficval.rl.kernels import log_visits  # numba: only when training
+
+            self._log_visits = log_visits
+        self._n_log = self._log_visits(
             states, counts, visits, entropy, self.cap_visits, *self._log, self._n_log
         )
 

@@ -799,10 +799,9 @@ def _compiled_drivers(
         elif isinstance(d, PolicyDriver):
             kinds[k], slots[k] = kernels.K_CDF, len(cdfs)
             cdfs.append(d._cdf)
-        else:
-            n_pol = sum(isinstance(x, PolicyDriver) for x in drivers)
+        else:  # choose() draws for every driver; the kernel then needs 2N uniforms
             e = np.zeros(0, dtype=np.int64)
-            return e, e, np.zeros((0, n_states), np.int64), np.zeros((0, 1, 1)), n_pol
+            return e, e, np.zeros((0, n_states), np.int64), np.zeros((0, 1, 1)), 0
     tab = np.stack(tables) if tables else np.zeros((0, n_states), np.int64)
     cdf = np.stack(cdfs) if cdfs else np.zeros((0, n_states, N_ACTIONS - 1))
     return kinds, slots, tab, cdf, len(cdfs)
