@@ -461,8 +461,6 @@ class BatchedSim:
             raise ValueError(f"assignment values must be in -1..{len(self.drivers) - 1}")
         self.assignment = asg
         self.external: BoolArray = asg == EXTERNAL
-        ext_counts = self.external.sum(axis=1)
-        self._ext_uniform = bool(np.all(ext_counts == ext_counts[0]))
         level_of = np.array([d.level for d in self.drivers] + [external_level], dtype=np.int64)
         self.levels: IntArray = level_of[asg]  # the truth: vehicle -> driver level
         self.state_space = StateSpace(self.spaces)
@@ -471,8 +469,11 @@ class BatchedSim:
         self._compiled = _compiled_drivers(self.drivers, self._assigned, self.state_space.size)
         self._fp = step_parameters(self.sim, self.spaces, self.reward_config)
         self._given = np.full(shape, -1, dtype=np.int64)
+        # columns of the external vehicles, (B, k), if every env has the same number k
+        ext_counts = self.external.sum(axis=1)
         ext_cols = np.nonzero(self.external)[1]
-        self._ext_cols = ext_cols.reshape(self.n_envs, -1) if self._ext_uniform else None
+        uniform = bool(np.all(ext_counts == ext_counts[0]))
+        self._ext_cols = ext_cols.reshape(self.n_envs, -1) if uniform else None
         self._no_external = np.zeros((self.n_envs, 0), dtype=np.int64)
         self.t = 0
         self.y: FloatArray = np.zeros(shape)
