@@ -244,8 +244,8 @@ def test_same_seed_same_run_and_env_b_does_not_depend_on_b() -> None:
 
 def test_batched_generator_rows_are_the_generators_own_streams() -> None:
     """Row b of a kind is the sequence of env b's child stream of that kind, however the
-    takes are cut, interleaved and refilled; ragged takes keep every env's own sequence."""
-    bg = BatchedGenerator(spawn_generators(5, 3), block=16)
+    takes are cut and interleaved; ragged takes keep every env's own sequence."""
+    bg = BatchedGenerator(spawn_generators(5, 3))
     normals = [bg.standard_normal((3, 4)), bg.standard_normal((3, 10, 2))]
     uniforms = [bg.uniform(1.0, 2.0, (3, 4)), bg.random((3,)), bg.random((3, 20))]
     ragged = bg.random_ragged([0, 30, 2])  # env 1 refills alone
@@ -273,6 +273,33 @@ def test_batched_generator_rows_are_the_generators_own_streams() -> None:
         bg.random((2, 4))
     with pytest.raises(ValueError):
         bg.random_ragged([1, -1, 0])
+
+
+def test_compiled_draws_continue_the_same_streams() -> None:
+    """The kernel's typed lists are the children themselves: numba's draws take the
+    next values of numpy's sequences (same algorithms), and numpy's continue after."""
+    import numba
+
+    @numba.njit
+    def draw(gens: object, b: int, n: int, normal: bool) -> np.ndarray:
+        out = np.empty(n)
+        for i in range(n):
+            out[i] = gens[b].standard_normal() if normal else gens[b].random()  # type: ignore[index]
+        return out
+
+    bg = BatchedGenerator(spawn_generators(8, 2))
+    normals, uniforms = bg.compiled
+    first_u, first_n = bg.random((2, 3)), bg.standard_normal((2, 2))
+    mid_u, mid_n = draw(uniforms, 1, 1000, False), draw(normals, 1, 1000, True)
+    last_u, last_n = bg.random((2, 4)), bg.standard_normal((2, 5))
+    kid_u, kid_n = spawn_generators(8, 2)[1].spawn(2)
+    seq_u, seq_n = kid_u.random(1007), kid_n.standard_normal(1007)
+    np.testing.assert_array_equal(np.concatenate([first_u[1], mid_u, last_u[1]]), seq_u)
+    np.testing.assert_array_equal(np.concatenate([first_n[1], mid_n, last_n[1]]), seq_n)
+    # env 0 was not drawn from by the kernel
+    np.testing.assert_array_equal(
+        np.concatenate([first_u[0], last_u[0]]), spawn_generators(8, 2)[0].spawn(2)[0].random(7)
+    )
 
 
 def test_sorted_rows_give_the_shared_neighbour_search_results() -> None:

@@ -46,9 +46,9 @@ from the environment's generator itself.
 The hot path has no Python loop over vehicles: a step is one compiled kernel
 (:func:`trafficval.sim.kernels.step`: actions, motion, collisions, re-placement, scene,
 reward), parallel over the environments, looping over the vehicles of each environment
-sorted per lane, and consuming the buffered draws. ``tests/numpy_core.py`` keeps the
-same step written with numpy calls over all environments at once; the tests require
-identical runs from both.
+sorted per lane, and drawing from the environment's streams as it goes.
+``tests/numpy_core.py`` keeps the same step written with numpy calls over all
+environments at once; the tests require identical runs from both.
 """
 
 from __future__ import annotations
@@ -105,19 +105,6 @@ def spawn_generators(
     return [np.random.default_rng(child) for child in ss.spawn(n)]
 
 
-class _Stream:
-    """One kind of draws of every env: ``buf[b, pos[b]:end[b]]`` are env b's unused values."""
-
-    def __init__(self, generators: list[np.random.Generator], normal: bool) -> None:
-        self.generators = generators
-        self.normal = normal
-        n = len(generators)
-        self.buf: FloatArray = np.empty((n, 0))
-        self.pos: IntArray = np.zeros(n, dtype=np.int64)
-        self.end: IntArray = np.zeros(n, dtype=np.int64)
-        self.sure = 0  # a lower bound of min(end - pos), kept without numpy calls
-
-
 class BatchedGenerator:
     """A :class:`RandomSource` whose draws of shape ``(B, ...)`` take row b from env b's streams.
 
@@ -128,23 +115,22 @@ class BatchedGenerator:
 
     Each kind of draw (``random``, ``standard_normal``) of env b has its own generator,
     a child of env b's generator (:meth:`numpy.random.Generator.spawn`; the parent's own
-    stream is untouched), and is served from a buffer filled ``block`` values at a time
-    (a Generator call costs microseconds whatever its size). Per kind and env the values
-    are then exactly that child's sequence, however the takes are cut and whenever the
-    buffers refill: ``standard_normal(4)`` then ``(3)`` gives the first 7 values of
-    ``standard_normal(7)``. Positions are per env, so envs may take different numbers
-    of values (:meth:`random_ragged`), and compiled kernels consume the buffers directly
-    (:meth:`reserve`).
+    stream is untouched). Per kind and env the values are then exactly that child's
+    sequence, however the takes are cut: ``standard_normal(4)`` then ``(3)`` gives the
+    first 7 values of ``standard_normal(7)``. The compiled step draws from the same
+    children (:attr:`compiled`), inside the kernel, so a stream is one sequence
+    whichever side takes from it.
     """
 
-    def __init__(self, generators: Sequence[np.random.Generator], block: int = 8192) -> None:
+    def __init__(self, generators: Sequence[np.random.Generator]) -> None:
         self.generators = list(generators)
-        self.block = int(block)
         kids = [g.spawn(2) for g in self.generators]
-        self._streams = {
-            "random": _Stream([k[0] for k in kids], normal=False),
-            "normal": _Stream([k[1] for k in kids], normal=True),
-        }
+        self._kids = {"random": [k[0] for k in kids], "normal": [k[1] for k in kids]}
+        self.compiled = (
+            kernels.generator_list(self._kids["normal"]),
+            kernels.generator_list(self._kids["random"]),
+        )
+        """``(normals, uniforms)``: the children as numba typed lists, for the kernel."""
 
     def _shape(self, size: Any) -> tuple[int, ...]:
         if isinstance(size, (int, np.integer)):
@@ -157,48 +143,15 @@ class BatchedGenerator:
             )
         return shape
 
-    def reserve(self, kind: str, need: int) -> tuple[FloatArray, IntArray]:
-        """``(buf, pos)`` of ``kind`` ("random" or "normal") with >= ``need`` unused values
-        per env at ``buf[b, pos[b]:]``; a consumer advances ``pos`` (in place) by what it
-        used, at most ``need``.
-
-        Envs with fewer left get ``max(block, need)`` fresh values from their generator
-        after their unused ones; the others keep theirs (shifted to the row's start).
-        """
-        st = self._streams[kind]
-        if st.sure >= need:  # the consumer takes at most ``need``
-            st.sure -= need
-            return st.buf, st.pos
-        left = st.end - st.pos
-        if left.size == 0 or left.min() >= need:
-            st.sure = int(left.min(initial=0)) - need
-            return st.buf, st.pos
-        short = left < need
-        fresh = max(self.block, int(need))
-        new_end = np.where(short, left + fresh, left)
-        buf = np.empty((len(self.generators), int(new_end.max())))
-        for b, g in enumerate(st.generators):  # per env, once per block
-            n_left = int(left[b])
-            buf[b, :n_left] = st.buf[b, st.pos[b] : st.end[b]]
-            if short[b]:
-                out = buf[b, n_left : n_left + fresh]
-                if st.normal:
-                    g.standard_normal(out=out)
-                else:
-                    g.random(out=out)
-        st.buf = buf
-        st.pos[:] = 0  # in place: kernels hold this array
-        st.end[:] = new_end
-        st.sure = int(new_end.min()) - need
-        return st.buf, st.pos
-
     def _take(self, kind: str, size: Any) -> FloatArray:
         shape = self._shape(size)
         m = int(np.prod(shape[1:], dtype=np.int64))
-        buf, pos = self.reserve(kind, m)
-        rows = np.arange(len(self.generators))[:, None]
-        out = buf[rows, pos[:, None] + np.arange(m)]
-        pos += m
+        out = np.empty((shape[0], m))
+        for b, g in enumerate(self._kids[kind]):
+            if kind == "normal":
+                g.standard_normal(out=out[b])
+            else:
+                g.random(out=out[b])
         return out.reshape(shape)
 
     def random(self, size: Any = None) -> FloatArray:
@@ -212,10 +165,7 @@ class BatchedGenerator:
         c = np.asarray(counts, dtype=np.int64)
         if c.shape != (len(self.generators),) or (c.size and c.min() < 0):
             raise ValueError(f"counts must be {len(self.generators)} non-negative integers")
-        buf, pos = self.reserve("random", int(c.max(initial=0)))
-        out = [buf[b, pos[b] : pos[b] + n].copy() for b, n in enumerate(c.tolist())]
-        pos += c
-        return out
+        return [g.random(int(n)) for g, n in zip(self._kids["random"], c.tolist(), strict=True)]
 
     def uniform(self, low: Any = 0.0, high: Any = 1.0, size: Any = None) -> FloatArray:
         if np.ndim(low) or np.ndim(high):
@@ -661,11 +611,11 @@ class BatchedSim:
         See the module docstring for each part; the random draws are those of
         :meth:`choose`, :func:`~trafficval.spaces.sample_acceleration` and one uniform
         per collider (lane ``floor(u * n_lanes)``), in this order, from the env's
-        buffered streams. The actions are validated by the kernel, before it changes
-        anything (:meth:`given_actions` says the same in numpy).
+        streams, drawn inside the kernel. The actions are validated by the kernel,
+        before it changes anything (:meth:`given_actions` says the same in numpy).
         """
         B, N = self.n_envs, self.n_vehicles
-        kinds, slots, tables, cdfs, n_policies = self._compiled
+        kinds, slots, tables, cdfs = self._compiled
         ext, cols = self._no_external, self._no_external
         if kinds.size == 0 and self.drivers:  # a driver the kernel cannot run
             given = self.choose(self.given_actions(actions, external))
@@ -673,8 +623,7 @@ class BatchedSim:
             given = self._imposed(actions)
             if external is not None:
                 ext, cols = self._external_actions(external)
-        nbuf, npos = self._brng.reserve("normal", N)
-        ubuf, upos = self._brng.reserve("random", (n_policies + 2) * N)
+        normals, uniforms = self._brng.compiled
         fout = np.empty((kernels.N_FOUT, B, N))
         iout = np.empty((kernels.N_IOUT, B, N), np.int64)
         bout = np.empty((kernels.N_BOUT, B, N), np.bool_)
@@ -684,7 +633,7 @@ class BatchedSim:
         with kernels.PARALLEL_LOCK:
             status = kernels.step(
                 given, ext, cols, self.external, self.assignment, kinds, slots, tables, cdfs,
-                self.observation.states, nbuf, npos, ubuf, upos, self.y, self.v, self.lane,
+                self.observation.states, normals, uniforms, self.y, self.v, self.lane,
                 self.sim.n_lanes, self.spaces.lane_position, self._fp, EFFORT, fout, iout,
                 bout, vbar, sint, sflt, self._lane_order,
             )  # fmt: skip
@@ -780,8 +729,8 @@ def step_parameters(sim: SimConfig, spaces: SpacesConfig, reward: RewardConfig) 
 
 def _compiled_drivers(
     drivers: Sequence[Driver], assigned: Sequence[bool], n_states: int
-) -> tuple[IntArray, IntArray, IntArray, FloatArray, int]:
-    """The drivers as data for the compiled step: ``(kinds, slots, tables, cdfs, n_policies)``.
+) -> tuple[IntArray, IntArray, IntArray, FloatArray]:
+    """The drivers as data for the compiled step: ``(kinds, slots, tables, cdfs)``.
 
     Only drivers assigned to some vehicle are listed (kind -1 for the others, which
     neither act nor draw). Empty ``kinds`` if a driver is neither the level-0 rule nor
@@ -800,9 +749,9 @@ def _compiled_drivers(
         elif isinstance(d, PolicyDriver):
             kinds[k], slots[k] = kernels.K_CDF, len(cdfs)
             cdfs.append(d._cdf)
-        else:  # choose() draws for every driver; the kernel then needs 2N uniforms
+        else:  # choose() draws for every driver, the kernel for the motion only
             e = np.zeros(0, dtype=np.int64)
-            return e, e, np.zeros((0, n_states), np.int64), np.zeros((0, 1, 1)), 0
+            return e, e, np.zeros((0, n_states), np.int64), np.zeros((0, 1, 1))
     tab = np.stack(tables) if tables else np.zeros((0, n_states), np.int64)
     cdf = np.stack(cdfs) if cdfs else np.zeros((0, n_states, N_ACTIONS - 1))
-    return kinds, slots, tab, cdf, len(cdfs)
+    return kinds, slots, tab, cdf

@@ -24,16 +24,21 @@ the bit, and the tests require identical runs:
 * :func:`_reward_env` is :func:`trafficval.sim.reward.reward_terms`, :func:`inverse_cdf`
   the sampling of :class:`trafficval.sim.core.PolicyDriver`.
 
-Random numbers are drawn outside, in blocks, by the per-environment generators
-(:class:`trafficval.sim.core.BatchedGenerator`); the kernels consume them from the
-buffers in a fixed order and advance the per-environment positions. No kernel uses
-``fastmath``, so every float operation is the IEEE one numpy does.
+Random numbers are drawn inside the kernels, in a fixed order, from each
+environment's own child generators (:class:`trafficval.sim.core.BatchedGenerator`
+hands them over as numba typed lists of :class:`numpy.random.Generator`): numba's
+``Generator.random`` and ``standard_normal`` advance the same bit generator and give
+the same values as numpy's (``tests/test_sim_core.py`` checks it), so a stream is the
+child's sequence whichever side draws from it, and the draws are spread over the
+threads with their rings. No kernel uses ``fastmath``, so every float operation is
+the IEEE one numpy does.
 """
 
 from __future__ import annotations
 
 import numba as nb
 import numpy as np
+from numba import typed
 
 from trafficval.compiled import PARALLEL_LOCK
 from trafficval.scene import SLOT_GEOMETRY
@@ -82,7 +87,21 @@ S_GAP, S_CLOSING = 0, 1
 # driver kinds of :func:`step`
 K_TABLE, K_CDF = 0, 1
 
-__all__ = ["PARALLEL_LOCK", "inverse_cdf", "ring_scene", "step"]
+__all__ = ["PARALLEL_LOCK", "generator_list", "inverse_cdf", "ring_scene", "step"]
+
+_GENERATOR = nb.typeof(np.random.default_rng(0))
+
+
+def generator_list(generators: list[np.random.Generator]) -> typed.List:
+    """``generators`` as a numba typed list, the form :func:`step` draws from.
+
+    The list refers to the same bit generators (not copies): draws in a kernel advance
+    the Python objects' streams, which the caller keeps alive.
+    """
+    out = typed.List.empty_list(_GENERATOR)
+    for g in generators:
+        out.append(g)
+    return out
 
 
 @nb.njit(cache=True, nogil=True)
@@ -344,16 +363,15 @@ def _choose_env(
     tables: np.ndarray,
     cdfs: np.ndarray,
     states: np.ndarray,
-    ubuf: np.ndarray,
-    u_at: int,
+    uniforms: np.random.Generator,
     act: np.ndarray,
-) -> int:
+) -> None:
     """Ring ``b``'s actions: the imposed ones in ``act`` (>= 0), the drivers' where < 0.
 
     Driver k is a table of actions by state (``kinds[k] == K_TABLE``, no draws), a
     policy's CDF (``K_CDF``: N uniforms of the env per step, vehicle i taking the i-th,
     whether or not its action is imposed) or idle (any other kind: no vehicle is
-    assigned to it). Returns the position after the draws.
+    assigned to it).
     """
     N = act.shape[1]
     for k in range(kinds.shape[0]):
@@ -365,19 +383,16 @@ def _choose_env(
         elif kinds[k] == K_CDF:
             cdf = cdfs[slots[k]]
             for i in range(N):
+                u = uniforms.random()
                 if act[b, i] < 0 and assignment[b, i] == k:
-                    act[b, i] = _inverse_cdf_one(cdf, states[b, i], ubuf[b, u_at + i])
-            u_at += N
-    return u_at
+                    act[b, i] = _inverse_cdf_one(cdf, states[b, i], u)
 
 
 @nb.njit(cache=True, nogil=True)
 def _motion_env(
     b: int,
-    nbuf: np.ndarray,
-    n_at: int,
-    ubuf: np.ndarray,
-    u_at: int,
+    normals: np.random.Generator,
+    uniforms: np.random.Generator,
     y0: np.ndarray,
     v0: np.ndarray,
     lane0: np.ndarray,
@@ -389,8 +404,8 @@ def _motion_env(
 ) -> None:
     """Acceleration, lanes, kinematics and observed action of ring ``b``.
 
-    Vehicle i takes normal ``i`` (maintain, hard) from ``n_at`` and uniform ``i``
-    (soft) from ``u_at``: :func:`trafficval.spaces.sample_acceleration`'s
+    Vehicle i takes the i-th next normal (maintain, hard) and the i-th next uniform
+    (soft), whatever its action: :func:`trafficval.spaces.sample_acceleration`'s
     draws; the kinematics are :func:`trafficval.sim.core.advance` over one step, the
     observed action :func:`trafficval.spaces.classify_action`.
     """
@@ -401,16 +416,18 @@ def _motion_env(
     span = high - low
     for i in range(N):
         a_id = iout[I_ACT, b, i]
+        z = normals.standard_normal()
+        u = uniforms.random()
         if a_id == _MAINTAIN:
-            acc = nbuf[b, n_at + i] * sd_m
+            acc = z * sd_m
         elif a_id == _ACC:
-            acc = ubuf[b, u_at + i] * span + low
+            acc = u * span + low
         elif a_id == _DEC:
-            acc = -(ubuf[b, u_at + i] * span + low)
+            acc = -(u * span + low)
         elif a_id == _HACC:
-            acc = hard_base + abs(nbuf[b, n_at + i]) * hard_sd
+            acc = hard_base + abs(z) * hard_sd
         elif a_id == _HDEC:
-            acc = -(hard_base + abs(nbuf[b, n_at + i]) * hard_sd)
+            acc = -(hard_base + abs(z) * hard_sd)
         else:
             acc = 0.0
         fout[O_ACCEL, b, i] = acc
@@ -529,8 +546,7 @@ def _replace_env(
     v: np.ndarray,
     lane: np.ndarray,
     vbar: float,
-    ubuf: np.ndarray,
-    u_at: int,
+    uniforms: np.random.Generator,
     n_lanes: int,
     ring_m: float,
     two_len_m: float,
@@ -540,8 +556,8 @@ def _replace_env(
     """Re-place the ``n_col`` colliders of env ``b`` in place: middle of a drawn lane's
     largest gap.
 
-    Collider j (in vehicle order) draws lane ``floor(u * n_lanes)`` with uniform
-    ``u_at + j``; it goes to that lane's largest gap, or the whole environment's if that
+    Collider j (in vehicle order) draws lane ``floor(u * n_lanes)`` with the j-th next
+    uniform; it goes to that lane's largest gap, or the whole environment's if that
     one is shorter than ``two_len_m``, at the env's mean speed ``vbar``; the gap is split
     in two halves. Ties go to the first gap in (lane, rank) order, as numpy's argmax.
     ``rows1``/``starts1``: the rows by (lane, position) before, from :func:`_collide_env`
@@ -580,14 +596,12 @@ def _replace_env(
             G[ln - 1, j] = glen
             R[ln - 1, j] = yj
         fill[ln - 1] = k
-    w_at = u_at
     for i in range(N):
         if not collided[b, i]:
             continue
-        wl = int(ubuf[b, w_at] * n_lanes)
+        wl = int(uniforms.random() * n_lanes)
         if wl > n_lanes - 1:
             wl = n_lanes - 1
-        w_at += 1
         in_lane = 0
         for s in range(1, fill[wl]):
             if G[wl, s] > G[wl, in_lane]:
@@ -656,10 +670,8 @@ def step(
     tables: np.ndarray,
     cdfs: np.ndarray,
     states: np.ndarray,
-    nbuf: np.ndarray,
-    npos: np.ndarray,
-    ubuf: np.ndarray,
-    upos: np.ndarray,
+    normals: typed.List,
+    uniforms: typed.List,
     y0: np.ndarray,
     v0: np.ndarray,
     lane0: np.ndarray,
@@ -683,12 +695,10 @@ def step(
     state and the reward. ``given`` (B, N): imposed actions, -1 where the driver acts;
     ``ext`` (B, k) the actions of the external vehicles at columns ``ext_cols`` (B, k);
     ``external`` (B, N) the vehicles that must have one. Returns :func:`_impose`'s code:
-    0, or the reason nothing was done. The draws: per
-    step and ring, N normals from ``nbuf[b, npos[b]:]`` and, from ``ubuf[b, upos[b]:]``,
-    N uniforms per policy driver, N for the motion and one per collider; the caller
-    guarantees ``(len(kinds) + 2) * N`` uniforms and N normals are buffered, and the
-    positions advance by what was used. Output blocks as the ``O_``, ``I_``, ``B_`` and
-    ``S_`` constants lay them out.
+    0, or the reason nothing was done (and nothing drawn). The draws: per step and
+    ring, N normals from ``normals[b]`` and, from ``uniforms[b]``, N uniforms per
+    policy driver, N for the motion and one per collider. Output blocks as the ``O_``,
+    ``I_``, ``B_`` and ``S_`` constants lay them out.
     """
     B, N = y0.shape
     ring_m, length_m = fp[F_RING], fp[F_LENGTH]
@@ -697,12 +707,9 @@ def step(
     if status:
         return status
     for b in nb.prange(B):
-        n_at, u_at = npos[b], upos[b]
-        u_at = _choose_env(
-            b, assignment, kinds, slots, tables, cdfs, states, ubuf, u_at, iout[I_ACT]
-        )
-        _motion_env(b, nbuf, n_at, ubuf, u_at, y0, v0, lane0, n_lanes, fp, fout, iout, bout)
-        u_at += N
+        gn, gu = normals[np.int64(b)], uniforms[np.int64(b)]
+        _choose_env(b, assignment, kinds, slots, tables, cdfs, states, gu, iout[I_ACT])
+        _motion_env(b, gn, gu, y0, v0, lane0, n_lanes, fp, fout, iout, bout)
         rows1 = np.empty(N, np.int64)
         starts1 = np.empty(n_lanes + 3, np.int64)
         n_col = _collide_env(
@@ -719,11 +726,9 @@ def step(
         vbar[b] = vb
         if n_col:
             _replace_env(
-                b, n_col, bout[B_COLLIDED], fout[O_Y], fout[O_V], iout[I_LANE], vb, ubuf, u_at,
+                b, n_col, bout[B_COLLIDED], fout[O_Y], fout[O_V], iout[I_LANE], vb, gu,
                 n_lanes, ring_m, two_len_m, rows1, starts1,
             )  # fmt: skip
-        npos[b] = n_at + N
-        upos[b] = u_at + n_col
         _scene_env(
             b, fout[O_Y], fout[O_V], iout[I_LANE], n_lanes, with_lane_position, fp, sint, sflt,
             iout[I_LANE_POS], iout[I_STATE], rows1, order,
