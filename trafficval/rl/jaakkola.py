@@ -355,12 +355,9 @@ class JaakkolaLearner:
 
     def _close_epoch(self) -> None:
         """Record the end of the current epoch (g = G, w = W) and start a new one."""
-        lo, e = self._lo, self._e
-        P = self._P[lo : e + 1]
-        self._M[lo : e + 1] += P[:, None] * self._W[None, :]
-        P *= self._G
+        e = self._e
         # Epochs whose P underflowed to 0 are frozen (P is nondecreasing in the epoch index).
-        self._lo = lo + int(np.count_nonzero(P == 0.0))
+        self._lo = self._kernels.close_epoch(self._P, self._M, self._W, self._G, self._lo, e)
         e += 1
         if e >= self._P.shape[0]:
             cap = 2 * self._P.shape[0]

@@ -165,6 +165,28 @@ def observe_step(
 
 
 @nb.njit(cache=True, nogil=True)
+def close_epoch(P: np.ndarray, M: np.ndarray, W: np.ndarray, G: float, lo: int, e: int) -> int:
+    """The epoch closure of :meth:`JaakkolaLearner._close_epoch` for the live epochs
+    ``lo..e``: M(e0) += P(e0)·W, then P(e0) *= G. Returns the new first live epoch
+    (``lo`` plus the epochs whose P became 0; P is nondecreasing in the epoch index).
+
+    About a thousand epochs are live at a time (P halves per epoch until it underflows),
+    so this is O(10^3·B) work; numpy spent most of its time on the (epochs, B)
+    temporary.
+    """
+    n_zero = 0
+    for j in range(lo, e + 1):
+        p = P[j]
+        for b in range(W.shape[0]):
+            M[j, b] += p * W[b]
+        p *= G
+        P[j] = p
+        if p == 0.0:
+            n_zero += 1
+    return lo + n_zero
+
+
+@nb.njit(cache=True, nogil=True)
 def sample_actions(pi: np.ndarray, s: np.ndarray, u: np.ndarray, out: np.ndarray) -> int:
     """a_i ~ π(·|s_i) by inverse CDF with the uniform ``u_i`` (:meth:`JaakkolaLearner.act`).
 
