@@ -156,6 +156,20 @@ class TopStateTracker:
             states, counts, visits, entropy, self.cap_visits, *self._log, self._n_log
         )
 
+    def log_room(self, need: int) -> tuple[tuple[IntArray, IntArray, FloatArray], int]:
+        """The visit-log buffers and their length, with room for ``need`` more entries,
+        for a compiled loop that appends as :meth:`record` does (then
+        :meth:`set_log_length`)."""
+        if self._n_log + need > self._log[0].shape[0]:
+            self._flush_log()
+        if need > self._log[0].shape[0]:
+            self._log = (np.empty(need, np.int64), np.empty(need, np.int64), np.empty(need))
+        return self._log, self._n_log
+
+    def set_log_length(self, n: int) -> None:
+        """The log's length after a compiled loop appended to :meth:`log_room`'s buffers."""
+        self._n_log = int(n)
+
     def _flush_log(self) -> None:
         n = self._n_log
         if n:
@@ -246,13 +260,13 @@ class NeighbourCounter:
 
     def __init__(self, sim: BatchedSim, n_learners: int) -> None:
         self._n = int(n_learners)
-        self._sight = sim.spaces.sight_m
+        self.sight_m = sim.spaces.sight_m
 
     def count(self, sim: BatchedSim) -> tuple[int, int]:
         """``(learner-occupied, occupied)`` visible neighbour slots of all learners now."""
         obs = sim.observation
         idx = obs.index[:, : self._n]
-        visible = (idx >= 0) & (obs.gap_m[:, : self._n] <= self._sight)
+        visible = (idx >= 0) & (obs.gap_m[:, : self._n] <= self.sight_m)
         other = visible & (idx < self._n)
         return int(other.sum()), int(visible.sum())
 

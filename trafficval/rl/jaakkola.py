@@ -455,6 +455,33 @@ class JaakkolaLearner:
         if G1 < self.rebase_threshold:
             self._close_epoch()
 
+    def tables_for_episode(self, n_steps: int) -> dict[str, Any]:
+        """The live tables and scalars, for a compiled loop of up to ``n_steps`` steps
+        (:func:`trafficval.rl.episode.run_episode`), with room for an epoch closure
+        per step; :meth:`after_episode` takes the scalars back."""
+        need = self._e + int(n_steps) + 2
+        if need > self._P.shape[0]:
+            cap = max(need, 2 * self._P.shape[0])
+            P2 = np.ones(cap)
+            P2[: self._e + 1] = self._P[: self._e + 1]
+            M2 = np.zeros((cap, self.n_traces))
+            M2[: self._e + 1] = self._M[: self._e + 1]
+            self._P, self._M = P2, M2
+        return {
+            "G": self._G, "epoch": self._e, "lo": self._lo, "rsum": self._rsum_n,
+            "W": self._W, "eps": self._eps, "tol": self._tol, "val": self._val,
+            "bh": self._bh, "k": self._k, "pi": self._pi, "legal": self._legal,
+            "ep": self._ep, "P": self._P, "M": self._M, "avg_sum": self._avg_sum,
+            "avg_n": self._avg_n, "last_s": self._last_s, "last_c": self._last_c,
+            "last_h": self._last_h,
+        }  # fmt: skip
+
+    def after_episode(self, *, t: int, G: float, epoch: int, lo: int, n_last: int) -> None:
+        """The scalars after a compiled loop changed the tables in place."""
+        if t != self._t:
+            self._dirty = True
+        self._t, self._G, self._e, self._lo, self._n_last = t, G, epoch, lo, n_last
+
     def materialize(self) -> None:
         """Bring every stored pair and state to the current step (O(visited·(A+1)·B)).
 

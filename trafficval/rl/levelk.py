@@ -291,7 +291,9 @@ def train_level(
     LevelResult
         The policy (probs, visits, q, v, metadata) and the diagnostics.
     """
-    from trafficval.rl.kernels import add_learner_terms, visited_entropy  # numba: training only
+    # numba: imported when training, not with the configs
+    from trafficval.rl.episode import EpisodeCounts, run_episode
+    from trafficval.rl.kernels import visited_entropy
 
     check_training(config)
     t0 = time.perf_counter()
@@ -331,32 +333,19 @@ def train_level(
         if ep:
             sim.reset()
         spread_learners(sim, L)
-        sums = np.zeros(5)
-        ep_other = ep_visible = 0
-        opp_states: list[IntArray] = []
         averaging = ep >= avg_start
         if averaging:  # from now on: the policy the learners act by, weighted by visits
             learner.start_averaging()
-        for t in range(SPE):
-            s = sim.observation.states[:, :L].reshape(-1)
-            a = learner.act(s, rng)
-            res = sim.step(external=a.reshape(B, L))
-            r = res.reward[:, :L].reshape(-1)
-            learner.observe(s, a, r)
-            us, cnt, h = learner.last_visited
-            tracker.record(us, cnt, learner.visits, h)
-            terms = res.terms
-            add_learner_terms(
-                terms.total, terms.collision, terms.speed, terms.distance, terms.effort, L, sums
-            )
-            if t % NEIGHBOUR_EVERY == 0:
-                n_o, n_v = neighbours.count(sim)
-                ep_other += n_o
-                ep_visible += n_v
-            if level0_visits is not None:
-                opp_states.append(res.states[:, L:].reshape(-1))
-        if level0_visits is not None:
-            level0_visits += np.bincount(np.concatenate(opp_states), minlength=S)
+        # the episode's global steps in one compiled call (trafficval.rl.episode): act,
+        # sim.step, observe, tracker.record, the reward-term sums and, every
+        # NEIGHBOUR_EVERY steps, the neighbour count, exactly as a per-step loop
+        counts = EpisodeCounts()
+        run_episode(
+            sim, learner, rng, SPE, tracker=tracker, neighbours=neighbours,
+            neighbour_every=NEIGHBOUR_EVERY, counts=counts, others=level0_visits,
+        )  # fmt: skip
+        sums = counts.sums
+        ep_other, ep_visible = (int(x) for x in counts.neighbours)
         n_other += ep_other
         n_visible += ep_visible
         tracker.end_episode(learner.policy, learner.visits)
