@@ -13,9 +13,11 @@ Prints one table:
   share of the learners' visible neighbours that are learners, the mean reward of
   the first and last tenth of the episodes;
 * the wall time of ``train_levels`` with these settings (target <= 600 s);
-* a breakdown of one global step of a bare level-1 loop (simulator step, learner
-  act + observe, nothing else; steps 301-600 of an untrained learner), which shows
-  where the time goes.
+* a breakdown of one global step of level 1 (steps 301-600 of an untrained
+  learner): a per-step Python loop through the public API (simulator step, learner
+  act + observe, nothing else), which shows where the time goes, and then the
+  trainer's own loop (:func:`trafficval.rl.episode.run_episode`: the same steps
+  with the training diagnostics, an episode per compiled call).
 
 Targets: >= 100,000 learner decision-steps/s, <= 10 min for all three levels.
 """
@@ -31,9 +33,10 @@ from typing import Any
 import numpy as np
 
 from trafficval.config import Config, load_config
-from trafficval.rl.diagnostics import EpisodeStats
+from trafficval.rl.diagnostics import EpisodeStats, NeighbourCounter, TopStateTracker
+from trafficval.rl.episode import EpisodeCounts, run_episode
 from trafficval.rl.jaakkola import JaakkolaLearner
-from trafficval.rl.levelk import LevelResult, spread_learners, train_levels
+from trafficval.rl.levelk import NEIGHBOUR_EVERY, LevelResult, spread_learners, train_levels
 from trafficval.sim.core import EXTERNAL, BatchedSim
 from trafficval.spaces import N_ACTIONS, StateSpace
 
@@ -86,10 +89,23 @@ def breakdown(config: Config, steps: int = 300) -> dict[str, float]:
         t_sim += tc - tb
         t_learn += (tb - ta) + (td - tc)
     total = time.perf_counter() - t0
+    # the trainer's own loop: the same steps, an episode per compiled call
+    counts = EpisodeCounts()
+    kw: dict[str, Any] = {
+        "tracker": TopStateTracker(learner.n_states),
+        "neighbours": NeighbourCounter(sim, L),
+        "neighbour_every": NEIGHBOUR_EVERY,
+        "counts": counts,
+    }
+    run_episode(sim, learner, rng, steps, **kw)  # warm-up (and compilation)
+    t1 = time.perf_counter()
+    run_episode(sim, learner, rng, steps, **kw)
+    fused = time.perf_counter() - t1
     return {
         "sim.step": 1e3 * t_sim / steps,
         "learner act + observe": 1e3 * t_learn / steps,
         "total": 1e3 * total / steps,
+        "compiled episode (the trainer's loop)": 1e3 * fused / steps,
     }
 
 
@@ -188,10 +204,14 @@ def main() -> None:
             + ("met" if wall_full <= TARGET_WALL_S else "MISSED"),
         )
     )
-    bare = tr.n_envs * tr.learners_per_env / (parts["total"] / 1e3)
+    traces = tr.n_envs * tr.learners_per_env
     for name, ms in parts.items():
-        note = f"bare loop: {bare:,.0f} learner steps/s" if name == "total" else ""
-        rows.append(_row(f"level-1 global step (bare loop): {name}", f"{ms:.2f} ms", note))
+        note = ""
+        if name == "total":
+            note = f"per-step Python loop: {traces / (ms / 1e3):,.0f} learner steps/s"
+        elif name.startswith("compiled"):
+            note = f"with the diagnostics: {traces / (ms / 1e3):,.0f} learner steps/s"
+        rows.append(_row(f"level-1 global step: {name}", f"{ms:.2f} ms", note))
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len(r[1]) for r in rows)
     print(f"{'measurement':<{w0}}  {'value':>{w1}}  notes")

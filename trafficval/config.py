@@ -145,7 +145,8 @@ class TrainConfig:
     learner's cost per step grows with the number of traces, and fewer traces give
     more policy updates per learner step); 200 episodes of 200 s = 3.8 M learner steps
     per level, after which the reward curves of all three levels have flattened;
-    165 s for the three levels on a 2-core machine, margin for a busy one within 10 min.
+    about 100 s for the three levels on a 2-core machine, margin for a busy one
+    within 10 min.
 
     ``learners_per_env``: a small minority of the vehicles (8 of 125, 6 %), so a
     learner's visible neighbours are level-(k-1) drivers ~95 % of the time while one

@@ -15,11 +15,12 @@ K, π, R); each has its own eligibility trace — the multi-trace semantics of
 :mod:`trafficval.rl.jaakkola`, which with B·L = 1 is literally the method.
 
 Why several learners per ring: a ring step costs the same whoever drives. On a
-2-core 2 GHz machine the compiled core steps 12 rings of 125 vehicles in ~1.0-1.8 ms
+2-core 2 GHz machine the compiled core steps 12 rings of 125 vehicles in ~0.4-0.6 ms
 (the machine's speed varies by half from one minute to the next), so one learner per
-ring would get ~5,000 learner steps/s. With L = 8 learners per ring the trainer does
-~30,000-36,000 learner steps/s within the episodes; the simulator is ~80 % of the
-time, the learner (O(distinct states x traces) per step, one compiled pass) the rest
+ring would get ~15,000 learner steps/s. With L = 8 learners per ring the trainer does
+~120,000-136,000 learner steps/s within the episodes (an episode is one compiled
+call, :mod:`trafficval.rl.episode`); the simulator is ~70 % of the time, the learner
+(O(distinct states x traces) per step, one compiled pass) the rest
 (``benchmarks/train.py``). The price of L > 1: a learner is meant to face
 level-(k-1) drivers only, and another learner in one of its neighbour slots breaks
 that. With L ≪ N the share of such neighbours is about (L-1)/(N-1) (5.6 % for the
