@@ -383,19 +383,25 @@ class JaakkolaLearner:
     def _gamma(self, t: int) -> float:
         return self.config.gamma(t)
 
+    def _room_for_epochs(self, n: int) -> None:
+        """Grow P and M (doubling) to hold at least ``n`` epochs, keeping epochs 0..e."""
+        if n <= self._P.shape[0]:
+            return
+        cap = max(n, 2 * self._P.shape[0])
+        keep = self._e + 1
+        P2 = np.ones(cap)
+        P2[:keep] = self._P[:keep]
+        M2 = np.zeros((cap, self.n_traces))
+        M2[:keep] = self._M[:keep]
+        self._P, self._M = P2, M2
+
     def _close_epoch(self) -> None:
         """Record the end of the current epoch (g = G, w = W) and start a new one."""
         e = self._e
         # Epochs whose P underflowed to 0 are frozen (P is nondecreasing in the epoch index).
         self._lo = self._kernels.close_epoch(self._P, self._M, self._W, self._G, self._lo, e)
         e += 1
-        if e >= self._P.shape[0]:
-            cap = 2 * self._P.shape[0]
-            P2 = np.ones(cap)
-            P2[:e] = self._P[:e]
-            M2 = np.zeros((cap, self.n_traces))
-            M2[:e] = self._M[:e]
-            self._P, self._M = P2, M2
+        self._room_for_epochs(e + 1)
         self._P[e] = 1.0
         self._M[e] = 0.0
         self._e = e
@@ -459,14 +465,7 @@ class JaakkolaLearner:
         """The live tables and scalars, for a compiled loop of up to ``n_steps`` steps
         (:func:`trafficval.rl.episode.run_episode`), with room for an epoch closure
         per step; :meth:`after_episode` takes the scalars back."""
-        need = self._e + int(n_steps) + 2
-        if need > self._P.shape[0]:
-            cap = max(need, 2 * self._P.shape[0])
-            P2 = np.ones(cap)
-            P2[: self._e + 1] = self._P[: self._e + 1]
-            M2 = np.zeros((cap, self.n_traces))
-            M2[: self._e + 1] = self._M[: self._e + 1]
-            self._P, self._M = P2, M2
+        self._room_for_epochs(self._e + int(n_steps) + 2)
         return {
             "G": self._G, "epoch": self._e, "lo": self._lo, "rsum": self._rsum_n,
             "W": self._W, "eps": self._eps, "tol": self._tol, "val": self._val,
