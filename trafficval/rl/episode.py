@@ -25,6 +25,12 @@ same order with the same draws as the per-step path through the public API:
 A level trained this way is bit for bit the level the per-step loop trains
 (``tests/test_episode.py`` runs both). The simulator, learner and tracker are left
 exactly as the per-step path would leave them.
+
+Caching: numba's disk cache of :func:`_episode` is keyed by this file only, not by
+the kernels it calls from :mod:`trafficval.sim.kernels` and
+:mod:`trafficval.rl.kernels`. After editing those, touch this file (or remove its
+``__pycache__``) so that it is compiled again; ``tests/test_episode.py`` fails if
+the cached episode and the per-step path disagree.
 """
 
 from __future__ import annotations
