@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from conftest_helpers_validate import write_step_file
 
@@ -154,3 +156,22 @@ def test_plots_of_a_folder_without_diagnostics_say_so(tmp_path: Path) -> None:
     paths = write_training_plots(tmp_path)
     assert [p.name for p in paths] == [f"{n}.png" for n in PLOT_NAMES]
     assert find_diagnostics(tmp_path) == []
+
+
+def test_reward_legend_names_its_window(trained: Path) -> None:
+    """Short runs (a window of one episode) draw one line per level and say so; longer
+    ones name the rolling window beside the thin per-episode line."""
+    from trafficval.report.training import reward_figure
+
+    d = find_diagnostics(trained)[0]
+    fig = reward_figure([d])
+    top = fig.axes[0]
+    assert [t.get_text() for t in top.get_legend().get_texts()] == ["level-1 (each episode)"]
+    assert len(top.get_lines()) == 1
+    long_ep = pd.concat([d.episodes] * 20, ignore_index=True)  # 60 episodes
+    long_ep["episode"] = np.arange(1, len(long_ep) + 1)
+    fig = reward_figure([dataclasses.replace(d, episodes=long_ep)])
+    top = fig.axes[0]
+    labels = [t.get_text() for t in top.get_legend().get_texts()]
+    assert labels == ["level-1 (rolling mean of 3 episodes; thin: each episode)"]
+    assert len(top.get_lines()) == 2

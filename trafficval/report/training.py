@@ -54,16 +54,17 @@ def reward_figure(diags: Sequence[TrainingDiagnostics]) -> Figure:
         ep = d.episodes
         color = fg.model_color(d.label)
         window = max(1, len(ep) // 20)
+        # with fewer than 40 episodes the window is one episode: one line, said so
+        label = (
+            f"{d.label} (rolling mean of {window} episodes; thin: each episode)"
+            if window > 1
+            else f"{d.label} (each episode)"
+        )
         for ax, col, scale in ((top, "mean_reward", 1.0), (bottom, "collision_rate", 100.0)):
             y = ep[col] * scale
-            ax.plot(ep["episode"], y, color=color, linewidth=0.7, alpha=0.35)
-            ax.plot(
-                ep["episode"],
-                _rolling(y, len(ep)),
-                color=color,
-                linewidth=2.0,
-                label=f"{d.label} (mean of {window} episodes; thin: each episode)",
-            )
+            if window > 1:
+                ax.plot(ep["episode"], y, color=color, linewidth=0.7, alpha=0.35)
+            ax.plot(ep["episode"], _rolling(y, len(ep)), color=color, linewidth=2.0, label=label)
     top.set_ylabel("mean reward per learner step")
     top.set_title("Training: learners' reward per episode")
     top.grid(True, alpha=0.3)
