@@ -146,6 +146,9 @@ def test_html_is_self_contained(report_dir: Path, results: tuple[Path, Path]) ->
     assert "script" not in page.tags and "link" not in page.tags
     _, meta = read_results(results[0])
     assert meta["inputs"]["steps"]["sha256"] in text  # the inputs' hashes are shown
+    # the step file the report read is the results' own: one row, not two
+    assert text.count(meta["inputs"]["steps"]["sha256"]) == 1
+    assert "(the results&#x27; steps)" in text or "(the results' steps)" in text
     for pol in meta["inputs"]["policies"]:  # from the results' own record of its inputs
         assert pol["sha256"] in text
     for src in meta["inputs"]["steps"].get("metadata", {}).get("inputs", []):

@@ -347,7 +347,11 @@ def provenance(ctx: ReportContext) -> list[Section]:
     inputs = m.get("inputs", {})
     if "steps" in inputs:
         st = inputs["steps"]
-        files.append((f"steps: {st.get('path')}", "SHA-256", st.get("sha256")))
+        sha = st.get("sha256")
+        if any(row[2] == sha for row in files):  # the report read the same step file
+            files = [(f"{f} (the results' steps)" if h == sha else f, a, h) for f, a, h in files]
+        else:
+            files.append((f"steps: {st.get('path')}", "SHA-256", sha))
         for f in st.get("metadata", {}).get("inputs", []) or []:
             algo = "BLAKE2b-256" if "blake2b" in f else "SHA-256"  # older ingests: SHA-256
             files.append((f"  NGSIM: {f.get('name')}", algo, f.get("blake2b", f.get("sha256"))))
