@@ -2,9 +2,9 @@
 
 A global step of the default training (12 rings x 125 vehicles, 96 learners) costs
 about 0.6 ms in its two parallel kernels (the simulator step and the learner's
-observe). Driven from Python, the same step paid another 0.15-0.2 ms: five kernel
-dispatches with some 80 arguments to unbox, the step's result objects and the
-loop's own slicing, about a fifth of the training's time. :func:`run_episode` runs
+observe). Driven from Python, the same step paid another ~0.3 ms (0.89 against
+0.54 ms in ``benchmarks/train.py``): five kernel dispatches with some 80 arguments
+to unbox, the step's result objects and the loop's own slicing. :func:`run_episode` runs
 the whole episode in one compiled loop instead, calling the *same* kernels in the
 same order with the same draws as the per-step path through the public API:
 
@@ -14,8 +14,9 @@ same order with the same draws as the per-step path through the public API:
 2. :meth:`BatchedSim.step <trafficval.sim.core.BatchedSim.step>` with the learners'
    actions as the external ones (:func:`trafficval.sim.kernels.step`);
 3. :meth:`JaakkolaLearner.observe <trafficval.rl.jaakkola.JaakkolaLearner.observe>`
-   (:func:`trafficval.rl.kernels.observe_step`, the discount schedule of
-   :meth:`~trafficval.rl.jaakkola.JaakkolaConfig.gamma`, the epoch closure);
+   (:func:`trafficval.rl.kernels.observe_step` with the discounts of
+   :meth:`~trafficval.rl.jaakkola.JaakkolaConfig.gamma`, the epoch closure
+   :func:`trafficval.rl.kernels.close_epoch`);
 4. the diagnostics of :func:`trafficval.rl.levelk.train_level`: the visit log of
    :class:`~trafficval.rl.diagnostics.TopStateTracker`, the sums of the learners'
    reward terms, the learner-neighbour count of
@@ -48,12 +49,9 @@ from trafficval.sim import core
 from trafficval.sim import kernels as sk
 from trafficval.sim.core import BatchedSim
 from trafficval.sim.reward import EFFORT
-from trafficval.spaces import N_SLOTS, Action
+from trafficval.spaces import N_SLOTS
 
 __all__ = ["EpisodeCounts", "run_episode"]
-
-# status codes of _episode beyond the simulator step's own (1, 2)
-_BAD_STATE, _BAD_ACTION, _BAD_REWARD = 11, 12, 13
 
 
 class EpisodeCounts:
@@ -92,8 +90,7 @@ def _episode(
     sints: np.ndarray,
     sflts: np.ndarray,
     rsum: np.ndarray,
-    gamma0: float,
-    tau: float,
+    gammas: np.ndarray,
     theta: float,
     scal: np.ndarray,
     ints: np.ndarray,
@@ -121,12 +118,15 @@ def _episode(
     sums: np.ndarray,
     neighbours: np.ndarray,
 ) -> int:
-    """``n_steps`` global steps; 0, or the code of the first invalid step (nothing of it
-    is applied then). The state before the episode is in slot 1 of the double buffers
-    ``fouts`` ... ``sflts`` (positions, speeds, lanes, states); step j writes slot
-    ``j % 2`` from slot ``(j + 1) % 2``. ``scal`` = [G], ``ints`` = [t, epoch, first
-    live epoch, visit-log length, distinct states of the last step, simulator steps
-    done]: the learner's scalars and the counts, updated in place."""
+    """``n_steps`` global steps; 0, or the code of the first invalid step: the
+    simulator step's (> 0) or the learner's (< 0, as
+    :func:`trafficval.rl.kernels.observe_step`). Nothing of that step is applied,
+    except a simulator step the learner refused. The state before the episode is in
+    slot 1 of the double buffers ``fouts`` ... ``sflts`` (positions, speeds, lanes,
+    states); step j writes slot ``j % 2`` from slot ``(j + 1) % 2``. ``scal`` = [G],
+    ``ints`` = [t, epoch, first live epoch, visit-log length, distinct states of the
+    last step, simulator steps done]: the learner's scalars and the counts, updated in
+    place."""
     B, L = ext_cols.shape
     T = B * L
     A = pi.shape[1]
@@ -145,7 +145,7 @@ def _episode(
         for i in range(T):
             u[i] = lrng.random()
         if rk.sample_actions(pi, s, u, a) >= 0:
-            return _BAD_STATE
+            return -1  # observe's code for a state outside the table
         for b in range(B):
             for i in range(L):
                 ext[b, i] = a[b * L + i]
@@ -166,25 +166,20 @@ def _episode(
                 r[b * L + i] = total[b, ext_cols[b, i]]
         # 3. the learner learns (JaakkolaLearner.observe)
         t = ints[0] + 1
-        gamma = gamma0 if np.isinf(tau) else 1.0 - (1.0 - gamma0) * tau / (tau + (t - 1))
+        gamma = gammas[j]
         G = scal[0]
         n = rk.observe_step(
             s, a, r, rsum, gamma, G, W, ints[1], eps, tol, val, bh, k, pi, legal, ep, P, M,
             avg_sum, avg_n, last_s, last_c, last_h,
         )  # fmt: skip
         if n < 0:
-            return _BAD_STATE if n == -1 else (_BAD_ACTION if n == -2 else _BAD_REWARD)
+            return n
         ints[0] = t
         ints[4] = n
         G = G * gamma
         if G < theta:  # JaakkolaLearner._close_epoch (room reserved by the caller)
-            e = ints[1]
-            ints[2] = rk.close_epoch(P, M, W, G, ints[2], e)
-            e += 1
-            P[e] = 1.0
-            M[e, :] = 0.0
-            W[:] = 0.0
-            ints[1] = e
+            ints[2] = rk.close_epoch(P, M, W, G, ints[2], ints[1])
+            ints[1] += 1
             G = 1.0
         scal[0] = G
         # 4. diagnostics (train_level's loop)
@@ -260,7 +255,9 @@ def run_episode(
     log, n_log = tracker.log_room(n_steps * learner.n_traces)
     scal = np.array([lt["G"]])
     ints = np.array([learner.t, lt["epoch"], lt["lo"], n_log, 0, 0], dtype=np.int64)
-    cfg = learner.config
+    # the discounts of the episode's steps, from the learner's own schedule
+    t0 = learner.t
+    gammas = np.array([learner._gamma(t) for t in range(t0 + 1, t0 + n_steps + 1)])
     kinds, slots, tables, cdfs = sim._compiled
     normals, uniforms = sim._brng.compiled
     others_arr = others if others is not None else np.zeros(0, dtype=np.int64)
@@ -269,8 +266,8 @@ def run_episode(
             n_steps, neighbour_every, neighbours.sight_m, rng, sim._given, cols,
             sim.external, sim.assignment, kinds, slots, tables, cdfs, normals, uniforms,
             sim.sim.n_lanes, sim.spaces.lane_position, sim._fp, EFFORT, sim._lane_order,
-            fouts, iouts, bouts, vbars, sints, sflts, lt["rsum"], float(cfg.gamma0),
-            float(cfg.gamma_tau_steps), learner.rebase_threshold, scal, ints, lt["W"],
+            fouts, iouts, bouts, vbars, sints, sflts, lt["rsum"], gammas,
+            learner.rebase_threshold, scal, ints, lt["W"],
             lt["eps"], lt["tol"], lt["val"], lt["bh"], lt["k"], lt["pi"], lt["legal"],
             lt["ep"], lt["P"], lt["M"], lt["avg_sum"], lt["avg_n"], lt["last_s"],
             lt["last_c"], lt["last_h"], tracker.cap_visits, *log, others_arr, counts.sums,
@@ -287,13 +284,7 @@ def run_episode(
             sints[last], sflts[last], iouts[last, sk.I_LANE_POS], iouts[last, sk.I_STATE]
         )
         sim.t += done
-    if status:
-        raise ValueError(
-            {
-                1: f"action ids must be in 0..{len(Action) - 1}",
-                2: "external vehicles were given no action",
-                _BAD_STATE: f"states must be in [0, {learner.n_states})",
-                _BAD_ACTION: f"actions must be in [0, {learner.n_actions})",
-                _BAD_REWARD: "rewards must be finite",
-            }[int(status)]
-        )
+    if status > 0:
+        raise core.step_error(int(status))
+    if status < 0:
+        raise learner._observe_error(int(status))

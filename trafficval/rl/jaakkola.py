@@ -397,16 +397,11 @@ class JaakkolaLearner:
 
     def _close_epoch(self) -> None:
         """Record the end of the current epoch (g = G, w = W) and start a new one."""
-        e = self._e
+        self._room_for_epochs(self._e + 2)
         # Epochs whose P underflowed to 0 are frozen (P is nondecreasing in the epoch index).
-        self._lo = self._kernels.close_epoch(self._P, self._M, self._W, self._G, self._lo, e)
-        e += 1
-        self._room_for_epochs(e + 1)
-        self._P[e] = 1.0
-        self._M[e] = 0.0
-        self._e = e
+        self._lo = self._kernels.close_epoch(self._P, self._M, self._W, self._G, self._lo, self._e)
+        self._e += 1
         self._G = 1.0
-        self._W = np.zeros(self.n_traces)
 
     def observe(self, states: ArrayLike, actions: ArrayLike, rewards: ArrayLike) -> None:
         """Do global step t for all B traces (steps 1–5 of the module docstring), lazily.
@@ -422,7 +417,7 @@ class JaakkolaLearner:
         -----
         Cost O(U·(A+1)·B) for U distinct states in ``states``, independent of |S|.
         """
-        B, A, S = self.n_traces, self.n_actions, self.n_states
+        B = self.n_traces
         s = np.ascontiguousarray(states)
         a = np.ascontiguousarray(actions)
         r = np.ascontiguousarray(rewards, dtype=np.float64)
@@ -446,13 +441,7 @@ class JaakkolaLearner:
                 self._avg_sum, self._avg_n, self._last_s, self._last_c, self._last_h,
             )  # fmt: skip
         if n < 0:
-            raise ValueError(
-                {
-                    -1: f"states must be in [0, {S}), got values in [{s.min()}, {s.max()}]",
-                    -2: f"actions must be in [0, {A}), got values in [{a.min()}, {a.max()}]",
-                    -3: "rewards must be finite",
-                }[n]
-            )
+            raise self._observe_error(n, s, a)
         self._n_last = n
         G1 = self._G * gamma
         self._G = G1
@@ -460,6 +449,18 @@ class JaakkolaLearner:
         self._dirty = True
         if G1 < self.rebase_threshold:
             self._close_epoch()
+
+    def _observe_error(
+        self, code: int, states: IntArray | None = None, actions: IntArray | None = None
+    ) -> ValueError:
+        """The error of a negative code of the observe kernel (with the offending
+        values' range where the arrays are at hand)."""
+        if code == -3:
+            return ValueError("rewards must be finite")
+        name, n, x = ("states", self.n_states, states) if code == -1 else (
+            "actions", self.n_actions, actions)  # fmt: skip
+        got = f", got values in [{x.min()}, {x.max()}]" if x is not None else ""
+        return ValueError(f"{name} must be in [0, {n}){got}")
 
     def tables_for_episode(self, n_steps: int) -> dict[str, Any]:
         """The live tables and scalars, for a compiled loop of up to ``n_steps`` steps

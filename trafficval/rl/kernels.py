@@ -166,9 +166,11 @@ def observe_step(
 
 @nb.njit(cache=True, nogil=True)
 def close_epoch(P: np.ndarray, M: np.ndarray, W: np.ndarray, G: float, lo: int, e: int) -> int:
-    """The epoch closure of :meth:`JaakkolaLearner._close_epoch` for the live epochs
-    ``lo..e``: M(e0) += P(e0)·W, then P(e0) *= G. Returns the new first live epoch
-    (``lo`` plus the epochs whose P became 0; P is nondecreasing in the epoch index).
+    """The epoch closure of :meth:`JaakkolaLearner._close_epoch`: for the live epochs
+    ``lo..e``, M(e0) += P(e0)·W, then P(e0) *= G; then epoch e + 1 starts (P = 1,
+    M = 0, W = 0; the caller has room for it and sets G = 1). Returns the new first
+    live epoch (``lo`` plus the epochs whose P became 0; P is nondecreasing in the
+    epoch index).
 
     About a thousand epochs are live at a time (P halves per epoch until it underflows),
     so this is O(10^3·B) work; numpy spent most of its time on the (epochs, B)
@@ -183,6 +185,9 @@ def close_epoch(P: np.ndarray, M: np.ndarray, W: np.ndarray, G: float, lo: int, 
         P[j] = p
         if p == 0.0:
             n_zero += 1
+    P[e + 1] = 1.0
+    M[e + 1, :] = 0.0
+    W[:] = 0.0
     return lo + n_zero
 
 

@@ -637,10 +637,8 @@ class BatchedSim:
                 self.sim.n_lanes, self.spaces.lane_position, self._fp, EFFORT, fout, iout,
                 bout, vbar, sint, sflt, self._lane_order,
             )  # fmt: skip
-        if status == 1:
-            raise ValueError(f"action ids must be in 0..{len(Action) - 1}")
-        if status == 2:
-            raise ValueError("external vehicles were given no action")
+        if status:
+            raise step_error(status)
         terms = RewardTerms(*fout[kernels.O_COLLISION : kernels.O_TOTAL + 1])
         return StepParts(
             actions=iout[kernels.I_ACT],
@@ -690,6 +688,13 @@ class StepParts:
     lane: IntArray
     observation: Observation
     terms: RewardTerms
+
+
+def step_error(status: int) -> ValueError:
+    """The error of a non-zero status of :func:`trafficval.sim.kernels.step`."""
+    if status == 1:
+        return ValueError(f"action ids must be in 0..{len(Action) - 1}")
+    return ValueError("external vehicles were given no action")
 
 
 def _observation(
