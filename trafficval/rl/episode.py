@@ -240,7 +240,7 @@ def run_episode(
         raise ValueError("run_episode needs the same number (>= 1) of learners in every ring")
     if cols.size != learner.n_traces:
         raise ValueError(f"{cols.size} learners in the simulator, {learner.n_traces} traces")
-    if sim._compiled[0].size == 0 and sim.drivers:
+    if not sim._drivers_compiled:
         raise ValueError("run_episode needs drivers the compiled step runs (level 0, policies)")
     B, N = sim.n_envs, sim.n_vehicles
     fouts = np.empty((2, sk.N_FOUT, B, N))

@@ -605,6 +605,11 @@ class BatchedSim:
     # ------------------------------------------------------------------ internals
     # The step is one compiled kernel (trafficval.sim.kernels.step); tests/numpy_core.py
     # holds the numpy definition it is checked against, bit for bit.
+    @property
+    def _drivers_compiled(self) -> bool:
+        """Whether the compiled step runs the drivers (else :meth:`choose` acts)."""
+        return self._compiled[0].size > 0 or not self.drivers
+
     def _advance(self, actions: npt.ArrayLike | None, external: npt.ArrayLike | None) -> StepParts:
         """Actions, motion, collisions, re-placement, the new scene and the reward.
 
@@ -617,7 +622,7 @@ class BatchedSim:
         B, N = self.n_envs, self.n_vehicles
         kinds, slots, tables, cdfs = self._compiled
         ext, cols = self._no_external, self._no_external
-        if kinds.size == 0 and self.drivers:  # a driver the kernel cannot run
+        if not self._drivers_compiled:
             given = self.choose(self.given_actions(actions, external))
         else:
             given = self._imposed(actions)
