@@ -1,8 +1,7 @@
-"""Shared fixtures: where the real NGSIM slices and oracles live, and small builders.
+"""Shared fixtures: the real NGSIM slices and the p-value oracles in ``tests/data``.
 
-The real data are never copied into the repository: they are read from
-``../shared`` beside the checkout, or from ``$TRAFFICVAL_SHARED``, or from the
-``--shared`` pytest option.
+The test data live in the repository (``tests/data/README.md`` states where each
+file comes from), so a fresh clone with nothing beside it runs every test.
 """
 
 from __future__ import annotations
@@ -22,34 +21,21 @@ settings.register_profile("dev", deadline=None)
 settings.load_profile("ci" if os.environ.get("CI") else "dev")
 
 
-def pytest_addoption(parser: pytest.Parser) -> None:
-    parser.addoption(
-        "--shared",
-        default=None,
-        help="folder holding data/ngsim and oracles (default: $TRAFFICVAL_SHARED or ../shared)",
-    )
-
-
 @pytest.fixture(autouse=True)
 def _isolated_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch):
     """No test reads or writes the user's cache."""
     monkeypatch.setenv("TRAFFICVAL_CACHE", str(tmp_path_factory.mktemp("cache")))
 
 
-@pytest.fixture(scope="session")
-def shared_dir(request: pytest.FixtureRequest) -> Path:
-    opt = request.config.getoption("--shared")
-    path = Path(opt or os.environ.get("TRAFFICVAL_SHARED") or REPO.parent / "shared")
-    if not (path / "data" / "ngsim").is_dir():
-        pytest.fail(
-            f"shared test data not found at {path} (expected {path}/data/ngsim): put the "
-            "project's shared/ folder beside the checkout, or set TRAFFICVAL_SHARED=/path/to/shared"
-            " or pass --shared",
-            pytrace=False,
-        )
-    return path
+DATA = REPO / "tests" / "data"
+"""The bundled test data: ``ngsim/`` (real US-101 slices) and ``oracles/`` (reference p-values)."""
 
 
 @pytest.fixture(scope="session")
-def ngsim_dir(shared_dir: Path) -> Path:
-    return shared_dir / "data" / "ngsim"
+def ngsim_dir() -> Path:
+    return DATA / "ngsim"
+
+
+@pytest.fixture(scope="session")
+def oracle_dir() -> Path:
+    return DATA / "oracles"

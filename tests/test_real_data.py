@@ -1,4 +1,4 @@
-"""The real NGSIM slices in ../shared/data/ngsim (read its README for what they are)."""
+"""The real NGSIM slices in tests/data/ngsim (tests/data/README.md says what they are)."""
 
 from __future__ import annotations
 
@@ -74,7 +74,7 @@ def test_most_mainline_steps_away_from_scene_ends_have_a_front_neighbour(scenes:
 
 def test_car_following_slice_us101_vehicles_give_the_expected_steps(ngsim_dir: Path):
     steps, _, summary = build_steps(
-        [ngsim_dir / "us101_i80_carfollowing_slice.csv"], CONFIG, use_cache=False
+        [ngsim_dir / "us101_i80_carfollowing_slice.csv.gz"], CONFIG, use_cache=False
     )
     # 560: frames 2798-3300 -> steps starting 2800..3290 (50); 2330: 8430-8996 -> 8430..8980 (56)
     assert steps.groupby("vehicle_id").size().to_dict() == {560: 50, 2330: 56}

@@ -1,9 +1,9 @@
 """Tests of the exact discrete Kolmogorov–Smirnov test (trafficval.stats).
 
-The shared oracles (exact enumeration for n <= 8, an exact recursion for n up to 716) are
-the main reference.  Independent checks back them up where they cannot be trusted in
-relative terms (tiny p-values), and where they do not reach (n = 10,000): full
-enumeration written here, an unbanded binomial recursion written here, 40-digit mpmath
+The oracles in tests/data/oracles (exact enumeration for n <= 8, an exact recursion
+for n up to 716) are the main reference.  Independent checks back them up where they
+cannot be trusted in relative terms (tiny p-values), and where they do not reach
+(n = 10,000): full enumeration written here, an unbanded binomial recursion written here, 40-digit mpmath
 values, and binomial tails, which are exact for K = 2.
 """
 
@@ -12,9 +12,9 @@ from __future__ import annotations
 import csv
 import dataclasses
 import doctest
+import gzip
 import itertools
 import math
-import os
 from pathlib import Path
 from typing import Any
 
@@ -69,33 +69,22 @@ MPMATH_40 = {
 # ----------------------------------------------------------------------------- helpers
 
 
-def oracle_dir(config: pytest.Config) -> Path:
-    opt = config.getoption("--shared", default=None)
-    default = Path(__file__).resolve().parents[1].parent / "shared"
-    shared = Path(opt or os.environ.get("TRAFFICVAL_SHARED") or default)
-    return shared / "oracles"
-
-
 @pytest.fixture(scope="module")
-def oracles(request: pytest.FixtureRequest) -> dict[str, list[dict[str, Any]]]:
-    where = oracle_dir(request.config)
-    files = {name: where / f"discrete_ks_{name}.csv" for name in ("small", "large")}
-    missing = [str(p) for p in files.values() if not p.is_file()]
-    if missing:
-        pytest.fail(
-            f"KS oracle files not found: {', '.join(missing)}. Looked in {where}; set the "
-            "environment variable TRAFFICVAL_SHARED to the shared/ folder that holds "
-            "oracles/ (default: ../shared beside the checkout).",
-            pytrace=False,
-        )
+def oracles(oracle_dir: Path) -> dict[str, list[dict[str, Any]]]:
+    files = {
+        "small": oracle_dir / "discrete_ks_small.csv.gz",
+        "large": oracle_dir / "discrete_ks_large.csv",
+    }
     out: dict[str, list[dict[str, Any]]] = {}
     for name, path in files.items():
-        with path.open(newline="") as fh:
+        opener = gzip.open if path.suffix == ".gz" else open
+        with opener(path, "rt", newline="") as fh:
             rows = list(csv.DictReader(fh))
         for r in rows:
             r["counts_arr"] = np.array([int(x) for x in r["counts"].split(";")])
             r["pmf_arr"] = np.array([float(x) for x in r["pmf"].split(";")])
         out[name] = rows
+    assert len(out["small"]) == 300 and len(out["large"]) == 30  # as the oracles' README says
     return out
 
 
