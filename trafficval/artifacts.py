@@ -13,8 +13,9 @@ import hashlib
 import json
 import os
 import platform
+import stat
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -28,10 +29,77 @@ from trafficval import __version__
 METADATA_KEY = b"trafficval"
 
 
+class OutputError(ValueError):
+    """An output path that would destroy data or cannot be one; one line naming it."""
+
+
+def check_output_file(
+    path: str | Path, *, inputs: Iterable[str | Path] = (), what: str = "output"
+) -> Path:
+    """Refuse an output file path that is an input, a folder or not a regular file.
+
+    Every writer replaces its output by a rename, which would silently destroy an
+    input given as ``--out`` (same path, a symbolic or a hard link: the same inode),
+    or replace a device node or FIFO by a regular file. Checked before any work is
+    done, so a mistyped command costs nothing.
+    """
+    p = Path(path)
+    if p.exists():
+        st = p.stat()
+        if stat.S_ISDIR(st.st_mode):
+            raise OutputError(f"{p}: {what} is a directory, expected a file name")
+        if not stat.S_ISREG(st.st_mode):
+            raise OutputError(
+                f"{p}: {what} is not a regular file (a device, FIFO or socket); refusing to "
+                "replace it"
+            )
+        for inp in inputs:
+            q = Path(inp)
+            if q.exists() and os.path.samefile(p, q):
+                raise OutputError(f"{p}: {what} is the input {q}; refusing to overwrite it")
+    _check_parent(p, what)
+    return p
+
+
+def check_output_dir(
+    path: str | Path, *, inputs: Iterable[str | Path] = (), what: str = "output folder"
+) -> Path:
+    """Refuse an output folder that is a file (an input above all) or cannot be written."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        for inp in inputs:
+            q = Path(inp)
+            if q.exists() and os.path.samefile(p, q):
+                raise OutputError(f"{p}: {what} is the input {q}; refusing to overwrite it")
+        raise OutputError(f"{p}: {what} exists and is not a folder")
+    if p.is_dir() and not os.access(p, os.W_OK | os.X_OK):
+        raise OutputError(f"{p}: {what} is not writable")
+    if not p.exists():
+        _check_parent(p, what)
+    return p
+
+
+def _check_parent(p: Path, what: str) -> None:
+    """The nearest existing ancestor of ``p`` must be a writable folder."""
+    parent = p.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise OutputError(f"{p}: {what} lies under {parent}, which is not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputError(f"{p}: {what} cannot be written ({parent} is not writable)")
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it onto ``path`` only on success."""
+    """Yield a temporary path beside ``path``; rename it onto ``path`` only on success.
+
+    An existing ``path`` that is not a regular file (a folder, device or FIFO) is
+    never replaced: :class:`OutputError`.
+    """
     target = Path(path)
+    if target.exists() and not target.is_file():
+        raise OutputError(f"{target}: not a regular file; refusing to replace it")
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     os.close(fd)
@@ -147,3 +215,32 @@ def read_parquet_metadata(path: str | Path) -> dict[str, Any]:
 def drop_volatile(meta: Mapping[str, Any]) -> dict[str, Any]:
     """Metadata without wall-clock fields, for comparing two runs bit for bit."""
     return {k: v for k, v in meta.items() if k not in ("created_utc", "wall_time_s")}
+
+
+import functools  # noqa: E402  (kept beside code_digest, its only user)
+
+
+@functools.cache
+def code_digest() -> str:
+    """Hex SHA-256 of trafficval's own source: every ``*.py`` and ``*.toml`` of the package.
+
+    The version number does not change with every edit, so policies trained by other
+    code under the same version would be reused; this digest, in the policy metadata
+    and the policy-cache key, tells them apart. Files are taken in the order of their
+    path relative to the package (POSIX form), and both the path and the bytes are
+    hashed, each with its length, so a renamed or moved file changes the digest too.
+    Computed once per process: the code a process runs does not change under it.
+    """
+    root = Path(__file__).resolve().parent
+    files = sorted(
+        (p.relative_to(root).as_posix(), p)
+        for pattern in ("*.py", "*.toml")
+        for p in root.rglob(pattern)
+        if p.is_file() and "__pycache__" not in p.parts
+    )
+    h = hashlib.sha256()
+    for rel, p in files:
+        name, data = rel.encode("utf-8"), p.read_bytes()
+        h.update(len(name).to_bytes(8, "little") + name)
+        h.update(len(data).to_bytes(8, "little") + data)
+    return h.hexdigest()

@@ -25,6 +25,7 @@ else:  # pragma: no cover
 
 FEET_TO_M = 0.3048  # exact, by definition of the international foot
 FRAME_S = 0.1  # NGSIM frame period (10 Hz)
+DPI_RANGE = (20, 1200)  # report.dpi bounds (dots per inch)
 
 
 class ConfigError(ValueError):
@@ -173,6 +174,8 @@ class TrainConfig:
         _positive(
             self, "train", "levels", "episodes", "steps_per_episode", "n_envs", "learners_per_env"
         )
+        if not 0 <= self.seed < 2**63:  # numpy's SeedSequence takes non-negative integers
+            raise ConfigError(f"train.seed must be a non-negative integer, got {self.seed}")
         if not 0.0 <= self.average_fraction <= 1.0:
             raise ConfigError(
                 f"train.average_fraction must be in [0, 1], got {self.average_fraction}"
@@ -213,7 +216,12 @@ class ReportConfig:
     title: str = "trafficval validation report"
 
     def __post_init__(self) -> None:
-        _positive(self, "report", "dpi")
+        # 1,200 dpi is beyond any journal's print requirement (300-600 dpi); more only
+        # makes figures of gigabytes (a 3.5 x 2.5 in figure at 100,000 dpi is 3.5e10 pixels)
+        if not DPI_RANGE[0] <= self.dpi <= DPI_RANGE[1]:
+            raise ConfigError(
+                f"report.dpi must be in {DPI_RANGE[0]}..{DPI_RANGE[1]}, got {self.dpi}"
+            )
 
 
 def _learner_default() -> Any:
@@ -316,10 +324,16 @@ def load_config(
     layers: list[tuple[str, Mapping[str, Any]]] = []
     if path is not None:
         p = Path(path)
+        if p.is_dir():
+            raise ConfigError(f"{p}: is a directory, expected a TOML settings file")
         try:
             file_data = tomllib.loads(p.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise ConfigError(f"{p}: settings file not found") from None
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start}); TOML must be UTF-8") from None
+        except OSError as exc:
+            raise ConfigError(f"{p}: cannot read the settings file ({exc.strerror})") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{p}: not valid TOML ({exc})") from None
         layers.append((str(p), file_data))

@@ -19,6 +19,17 @@ a CPU without SHA instructions, still takes 1.7 s for a full export), so
 * when no cached frame table could match (the cache holds none for the
   location), a file is parsed at once while its digest is computed beside it,
   instead of after it.
+
+Integrity: every cache entry has a sidecar ``<entry>.blake2b`` with the BLAKE2b-256
+and size of its bytes, written after the entry; an entry is used only if its bytes
+match (a damaged or half-written one is a miss: recomputed, with one warning). Entry
+names are built from validated parts only (hex digests, a slug of the location), so
+nothing read from ``digests.json`` or given as ``--location`` can name a file outside
+the cache folder. Keys hold the trafficval version *and* a digest of its source
+(:func:`~trafficval.artifacts.code_digest`), and the input file names (the FHWA
+layout takes the study period from the name), so a hit is exactly what a fresh
+ingest would give; its provenance is the current run's, not the cached run's. A
+cache folder that cannot be written costs speed only (one warning).
 """
 
 from __future__ import annotations
@@ -26,6 +37,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import time
 import warnings
@@ -41,6 +53,8 @@ import pyarrow as pa
 from trafficval import __version__
 from trafficval.artifacts import (
     atomic_path,
+    check_output_file,
+    code_digest,
     file_blake2b,
     provenance,
     read_parquet,
@@ -51,7 +65,7 @@ from trafficval.config import Config
 from trafficval.ingest import PARSE_THREADS, IngestError, ReadStats, combine, read_source
 from trafficval.steps import StepStats, decision_steps, decision_steps_by_period, stack_steps
 
-CACHE_FORMAT = 2  # bump when the frame-table layout or the content digest changes
+CACHE_FORMAT = 3  # bump when the frame-table layout or the content digest changes
 RACY_S = 2.0
 """A file modified less than this many seconds before it was hashed is not remembered."""
 FRAMES_PARQUET: dict[str, Any] = {
@@ -62,6 +76,79 @@ FRAMES_PARQUET: dict[str, Any] = {
 """Frame-cache encoding: a private, read-back-whole file, so fast beats small (no
 dictionaries for the numeric columns, no statistics): about half the CPU of lz4 with
 dictionaries, which matters because the write runs beside the step computation."""
+
+
+_HEX64 = re.compile(r"[0-9a-f]{64}")
+_SLUG = re.compile(r"[a-z0-9][a-z0-9._-]{0,63}")
+_warned: set[str] = set()
+
+
+def _warn_once(key: str, message: str) -> None:
+    """One warning per problem and process (a damaged cache is not news on every file)."""
+    if key not in _warned:
+        _warned.add(key)
+        warnings.warn(message, stacklevel=3)
+
+
+def _location_slug(location: str) -> str:
+    """The location as a file-name part: itself when it is a plain slug, else a digest.
+
+    ``--location ../../x`` must not become a path: anything but ``[a-z0-9._-]`` (and a
+    leading dot or dash) is replaced by its hash.
+    """
+    if _SLUG.fullmatch(location) and ".." not in location:
+        return location
+    return "h" + hashlib.sha256(location.encode()).hexdigest()[:16]
+
+
+def _inside(cache_dir: Path, name: str) -> Path:
+    """``cache_dir / name``, checked to be a direct child (a defence beside the slugs)."""
+    path = cache_dir / name
+    if path.parent != cache_dir or "/" in name or name.startswith("."):
+        raise ValueError(f"cache entry name {name!r} would leave {cache_dir}")
+    return path
+
+
+def _sidecar(entry: Path) -> Path:
+    return entry.with_name(entry.name + ".blake2b")
+
+
+def seal(entry: Path) -> None:
+    """Record the entry's BLAKE2b-256 and size beside it (written after the entry)."""
+    st = entry.stat()
+    write_text_atomic(_sidecar(entry), f"{file_blake2b(entry)} {st.st_size}\n")
+
+
+def verified(entry: Path) -> bool:
+    """Whether a cache entry exists with its seal and its bytes match the seal.
+
+    A mismatch (a flipped byte, a truncated or replaced file, a missing seal) removes
+    the entry and warns once: the caller recomputes.
+    """
+    if not entry.exists():
+        return False
+    problem = None
+    try:
+        recorded = _sidecar(entry).read_text(encoding="ascii").split()
+        if len(recorded) != 2 or not _HEX64.fullmatch(recorded[0]):
+            problem = "its checksum file is damaged"
+        elif entry.stat().st_size != int(recorded[1]):
+            problem = "its size differs from the recorded one (truncated or replaced)"
+        elif file_blake2b(entry) != recorded[0]:
+            problem = "its bytes differ from the recorded checksum"
+    except FileNotFoundError:
+        problem = "it has no checksum file (an interrupted write?)"
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        problem = f"its checksum cannot be read ({exc})"
+    if problem is None:
+        return True
+    _warn_once(str(entry), f"{entry}: damaged cache entry ({problem}); recomputing it")
+    for p in (entry, _sidecar(entry)):
+        try:
+            p.unlink(missing_ok=True)
+        except OSError:
+            pass
+    return False
 
 
 def default_cache_dir() -> Path:
@@ -136,7 +223,8 @@ class DigestMemo:
         entry = self._entries.get(key)
         if isinstance(entry, dict) and entry.get("stat") == sig:
             digest = entry.get("blake2b")
-            return digest if isinstance(digest, str) else None
+            # only a well-formed digest: it becomes part of cache file names
+            return digest if isinstance(digest, str) and _HEX64.fullmatch(digest) else None
         return None
 
     def hash(self, path: str | Path) -> str:
@@ -151,16 +239,42 @@ class DigestMemo:
 
     def save(self) -> None:
         if self._changed:
-            write_text_atomic(self.path, json.dumps(self._entries))
+            try:
+                write_text_atomic(self.path, json.dumps(self._entries))
+            except OSError as exc:
+                _warn_once(f"write:{self.path.parent}", _unwritable(self.path.parent, exc))
             self._changed = False
 
 
-def _frames_cache_path(cache_dir: Path, digest: str, location: str) -> Path:
-    return cache_dir / f"frames-{digest[:32]}-{location}-v{CACHE_FORMAT}.parquet"
+def _unwritable(cache_dir: Path, exc: BaseException) -> str:
+    reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+    return f"{cache_dir}: cache folder cannot be written ({reason}); working without it"
+
+
+def _name_key(path: str | Path) -> str:
+    """The part of a file's name the ingest reads (the FHWA study period), hashed."""
+    return hashlib.sha256(Path(path).name.encode()).hexdigest()[:12]
+
+
+def _frames_cache_path(cache_dir: Path, digest: str, location: str, path: str | Path) -> Path:
+    """The frame-cache entry of a file: its content, its name, the location, the code."""
+    if not _HEX64.fullmatch(digest):
+        raise ValueError(f"not a BLAKE2b-256 hex digest: {digest!r}")
+    code = code_digest()[:12]
+    name = (
+        f"frames-{digest[:32]}-{_name_key(path)}-{_location_slug(location)}-{code}"
+        f"-v{CACHE_FORMAT}.parquet"
+    )
+    return _inside(cache_dir, name)
 
 
 def _write_frames(
-    frames: pd.DataFrame, stats: ReadStats, cache_dir: Path, location: str, digest: Any
+    frames: pd.DataFrame,
+    stats: ReadStats,
+    cache_dir: Path,
+    location: str,
+    digest: Any,
+    path: str | Path,
 ) -> None:
     """Write a frame-cache entry; ``digest`` may be a future still being computed.
 
@@ -170,9 +284,11 @@ def _write_frames(
     try:
         d = digest.result() if isinstance(digest, Future) else digest
         meta = {"read_stats": asdict(stats), "blake2b": d}
-        write_parquet(frames, _frames_cache_path(cache_dir, d, location), meta, **FRAMES_PARQUET)
+        entry = _frames_cache_path(cache_dir, d, location, path)
+        write_parquet(frames, entry, meta, **FRAMES_PARQUET)
+        seal(entry)
     except (OSError, ValueError, pa.ArrowException) as exc:
-        warnings.warn(f"{cache_dir}: could not write a frame-cache entry ({exc})", stacklevel=1)
+        _warn_once(f"write:{cache_dir}", _unwritable(cache_dir, exc))
 
 
 def _write_steps_cache(
@@ -185,8 +301,9 @@ def _write_steps_cache(
         else:
             with atomic_path(path) as tmp:
                 shutil.copyfile(written, tmp)
+        seal(path)
     except (OSError, ValueError, pa.ArrowException) as exc:
-        warnings.warn(f"{path}: could not write the step-cache entry ({exc})", stacklevel=1)
+        _warn_once(f"write:{path.parent}", _unwritable(path.parent, exc))
 
 
 def load_frames(
@@ -206,20 +323,20 @@ def load_frames(
     digest = digest or file_blake2b(p)
     cached = None
     if cache_dir is not None:
-        cached = _frames_cache_path(cache_dir, digest, location)
-        if cached.exists():
+        cached = _frames_cache_path(cache_dir, digest, location, p)
+        if verified(cached):
             try:
                 frames, meta = read_parquet(cached)
                 stats = ReadStats(**meta["read_stats"])
                 return frames, stats, True
             except (ValueError, KeyError, TypeError, OSError):
-                cached.unlink(missing_ok=True)  # a damaged cache entry is just recomputed
+                cached.unlink(missing_ok=True)  # unreadable despite its seal: recomputed
     frames, stats = read_source(p, location=location)
     if cache_dir is not None:
         if writer is None:
-            _write_frames(frames, stats, cache_dir, location, digest)
+            _write_frames(frames, stats, cache_dir, location, digest, p)
         else:
-            writer.submit(_write_frames, frames, stats, cache_dir, location, digest)
+            writer.submit(_write_frames, frames, stats, cache_dir, location, digest, p)
     return frames, stats, False
 
 
@@ -242,24 +359,34 @@ def build_steps(
     t0 = time.perf_counter()
     if not paths:
         raise ValueError("no input files given")
+    if out is not None:
+        check_output_file(out, inputs=paths, what="output")
     use = config.ingest.cache if use_cache is None else use_cache
     cdir = (cache_dir or default_cache_dir()) if use else None
     location = config.ingest.location.strip().lower()
-    summary = IngestSummary(cache="off" if cdir is None else str(cdir))
     for p in paths:
         if not Path(p).is_file():
             raise IngestError(str(p), "file not found")
+    if cdir is not None:
+        try:
+            cdir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            _warn_once(f"write:{cdir}", _unwritable(cdir, exc))
+            cdir = None
+    summary = IngestSummary(cache="off" if cdir is None else str(cdir))
     memo = DigestMemo(cdir) if cdir is not None else None
     known = [memo.lookup(p) if memo is not None else None for p in paths]
 
     def steps_cache_of(digests: list[str]) -> Path | None:
-        parts = [sorted(digests), location, config.digest("spaces", "ingest"), __version__]
+        files = sorted(zip(digests, (Path(p).name for p in paths), strict=True))
+        parts = [files, location, config.digest("spaces", "ingest"), __version__, code_digest()]
         key = hashlib.sha256(json.dumps([*parts, CACHE_FORMAT]).encode()).hexdigest()[:32]
-        return None if cdir is None else cdir / f"steps-{key}.parquet"
+        return None if cdir is None else _inside(cdir, f"steps-{key}.parquet")
 
     # a file may be parsed while it is hashed only if no cached frame table could
     # be its own; otherwise the digest comes first (a hit skips the parse)
-    speculate = cdir is None or not any(cdir.glob(f"frames-*-{location}-v{CACHE_FORMAT}.parquet"))
+    pattern = f"frames-*-{_location_slug(location)}-{code_digest()[:12]}-v{CACHE_FORMAT}.parquet"
+    speculate = cdir is None or not any(cdir.glob(pattern))
     hasher = ThreadPoolExecutor(PARSE_THREADS)
     try:
         futures: list[Future[str]] = []
@@ -273,7 +400,7 @@ def build_steps(
         if not speculate:
             digests = [f.result() for f in futures]
             summary.files = _inputs(paths, digests)
-            cached = _steps_cache_hit(steps_cache_of(digests), summary, t0)
+            cached = _steps_cache_hit(steps_cache_of(digests), summary, t0, config, location)
             if cached is not None:
                 if out is not None:
                     write_steps(cached[0], cached[1], out)
@@ -293,7 +420,9 @@ def build_steps(
                     frames, st = read_source(paths[i], location=location)
                     hit = False
                     if cdir is not None:
-                        writer.submit(_write_frames, frames, st, cdir, location, futures[i])
+                        writer.submit(
+                            _write_frames, frames, st, cdir, location, futures[i], paths[i]
+                        )
                 else:
                     frames, st, hit = load_frames(
                         paths[i], location=location, cache_dir=cdir,
@@ -346,22 +475,30 @@ def _inputs(paths: Sequence[str | Path], digests: Sequence[str]) -> list[dict[st
 
 
 def _steps_cache_hit(
-    steps_cache: Path | None, summary: IngestSummary, t0: float
+    steps_cache: Path | None, summary: IngestSummary, t0: float, config: Config, location: str
 ) -> tuple[pd.DataFrame, dict[str, Any], IngestSummary] | None:
-    """The cached step table of these inputs and settings, or None (a damaged one is dropped)."""
-    if steps_cache is None or not steps_cache.exists():
+    """The cached step table of these inputs and settings, or None (a damaged one is dropped).
+
+    The table and the counts come from the cache; the provenance is this run's
+    (its config, input names, time), as a fresh ingest would record it.
+    """
+    if steps_cache is None or not verified(steps_cache):
         return None
     try:
-        steps, meta = read_parquet(steps_cache)
-        for k, v in meta["summary"].items():
+        steps, cached_meta = read_parquet(steps_cache)
+        for k, v in cached_meta["summary"].items():
             if k not in ("cache", "wall_time_s", "files"):
                 setattr(summary, k, v)
-        summary.cache = f"hit ({steps_cache.name})"
-        summary.wall_time_s = time.perf_counter() - t0
-        return steps, {**meta, "summary": asdict(summary)}, summary
     except (ValueError, KeyError, TypeError, OSError):
         steps_cache.unlink(missing_ok=True)
         return None
+    summary.cache = f"hit ({steps_cache.name})"
+    summary.wall_time_s = time.perf_counter() - t0
+    meta = provenance(
+        kind="decision-steps", config=config.to_dict(), inputs=summary.files, location=location
+    )
+    meta["summary"] = asdict(summary)
+    return steps, meta, summary
 
 
 def _steps_of(

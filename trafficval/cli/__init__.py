@@ -10,8 +10,11 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import os
 import sys
+import warnings
 from collections.abc import Sequence
+from typing import TextIO
 
 from trafficval import __version__
 
@@ -38,7 +41,43 @@ def _available() -> dict[str, tuple[str, str]]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``trafficval`` command."""
+    """Entry point of the ``trafficval`` command.
+
+    Ctrl-C at any moment (even while the libraries load) ends with one line and
+    status 130; a closed output pipe (``trafficval config | head``) ends quietly with
+    141, as a command killed by SIGPIPE would; warnings are one line each.
+    """
+    from trafficval.cli.common import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED
+
+    try:
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            return _main(argv)
+    except KeyboardInterrupt:
+        print("trafficval: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        # stdout is gone: point it at /dev/null so the interpreter's final flush is quiet
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return EXIT_BROKEN_PIPE
+
+
+def _show_warning(
+    message: Warning | str,
+    category: type[Warning],
+    filename: str,
+    lineno: int,
+    file: TextIO | None = None,
+    line: str | None = None,
+) -> None:
+    """A warning as one line, ``trafficval: warning: ...``, without the source line."""
+    text = str(message).strip().splitlines()
+    print(f"trafficval: warning: {text[0] if text else category.__name__}", file=sys.stderr)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     commands = _available()
     parser = argparse.ArgumentParser(

@@ -13,6 +13,8 @@ T = TypeVar("T")
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command stopped by Ctrl-C
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE: the reader of the output went away (``| head``)
 
 
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
@@ -40,18 +42,61 @@ def resolve_config(
     return load_config(path, args.overrides, values={s: t for s, t in clean.items() if t})
 
 
+def error_line(exc: BaseException) -> str:
+    """One line for an error: an ``OSError`` as ``path: reason``, others by their message."""
+    if isinstance(exc, OSError) and exc.strerror:
+        names = [str(n) for n in (exc.filename, exc.filename2) if n is not None]
+        return f"{' -> '.join(names) + ': ' if names else ''}{exc.strerror}"
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 def run_guarded(func: Callable[[], int], *, known: tuple[type[BaseException], ...] = ()) -> int:
-    """Run a command body; known input errors become one line on stderr and exit 2."""
-    errors: tuple[type[BaseException], ...] = (ConfigError, FileNotFoundError, *known)
+    """Run a command body; input and file-system errors become one line on stderr and exit 2.
+
+    ``OSError`` is always one of them: a folder that cannot be written, a full disk,
+    a file that vanished are the user's to fix, and a traceback does not help.
+    """
     try:
-        return func()
-    except errors as exc:
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        print(f"trafficval: error: {msg}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        from trafficval.artifacts import OutputError  # pandas: not for --help
+
+        errors: tuple[type[BaseException], ...] = (ConfigError, OutputError, OSError, *known)
+        try:
+            return func()
+        except BrokenPipeError:
+            raise  # the reader went away (``| head``): handled once, in trafficval.cli.main
+        except errors as exc:
+            print(f"trafficval: error: {error_line(exc)}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("trafficval: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+
+
+def seed_arg(text: str) -> int:
+    """An argparse type: a seed is a non-negative integer below 2^63 (numpy's SeedSequence)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text}")
+    return value
+
+
+MAX_MINUTES = 24 * 60.0
+"""Longest simulation a command accepts: a day of traffic is ~10^8 NGSIM rows per ring."""
+
+
+def minutes_arg(text: str) -> float:
+    """An argparse type: simulated minutes, finite, > 0 and at most :data:`MAX_MINUTES`."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of minutes, got {text!r}") from None
+    if not 0.0 < value <= MAX_MINUTES:  # also rejects nan and inf
+        raise argparse.ArgumentTypeError(f"must be in (0, {MAX_MINUTES:g}] minutes, got {text}")
+    return value
 
 
 def progress(

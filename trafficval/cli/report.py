@@ -36,8 +36,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def body() -> int:
+        from trafficval.artifacts import check_output_dir
         from trafficval.report import write_report
 
+        inputs = [args.results, *([args.steps] if args.steps else [])]
+        check_output_dir(args.out, inputs=inputs, what="--out")
         config, _ = resolve_config(args)
         files = write_report(args.results, args.out, steps_path=args.steps, config=config.report)
         if not args.quiet:

@@ -13,6 +13,7 @@ from trafficval.cli.common import (
     print_summary,
     resolve_config,
     run_guarded,
+    seed_arg,
 )
 from trafficval.ingest import IngestError
 from trafficval.policy import PolicyError
@@ -30,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--demo", action="store_true", help="synthetic data with a known answer")
     p.add_argument("--out", default=None, metavar="reports/NAME",
                    help="report folder (default reports/us101, or reports/demo)")  # fmt: skip
-    p.add_argument("--seed", type=int, default=None, help="seed (default: train.seed)")
+    p.add_argument("--seed", type=seed_arg, default=None, help="seed (default: train.seed)")
     p.add_argument("--retrain", action="store_true", help="train even if cached policies match")
     add_config_arguments(p)
     return p
@@ -44,6 +45,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     def body() -> int:
         from dataclasses import replace
 
+        from trafficval.artifacts import check_output_dir
         from trafficval.pipeline import NoDataError, run
 
         config, origin = resolve_config(args)
@@ -51,6 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             # the recovery proof is stated for the exact test (Conover's is conservative)
             config = replace(config, validate=replace(config.validate, method="exact"))
         out = args.out or ("reports/demo" if args.demo else "reports/us101")
+        check_output_dir(out, inputs=args.data or (), what="--out")
         t0 = time.perf_counter()
 
         def on_stage(name: str) -> None:

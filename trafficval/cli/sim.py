@@ -14,9 +14,11 @@ from collections.abc import Sequence
 from trafficval.cli.common import (
     EXIT_OK,
     add_config_arguments,
+    minutes_arg,
     print_summary,
     resolve_config,
     run_guarded,
+    seed_arg,
 )
 from trafficval.policy import PolicyError
 
@@ -34,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="policy stem (e.g. policies/level-2) or 'level-0' for the rule (default)",
     )
     p.add_argument("--out", required=True, metavar="FILE.txt", help="NGSIM output file")
-    p.add_argument("--minutes", type=float, required=True, help="simulated minutes")
+    p.add_argument("--minutes", type=minutes_arg, required=True, help="simulated minutes")
     p.add_argument(
         "--vehicles", type=int, default=None, help="vehicles per ring (default: sim.n_vehicles)"
     )
@@ -44,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=1,
         help="independent rings, laid end to end in the file (default 1)",
     )
-    p.add_argument("--seed", type=int, default=None, help="seed (default: train.seed)")
+    p.add_argument("--seed", type=seed_arg, default=None, help="seed (default: train.seed)")
     p.add_argument(
         "--seam",
         choices=("ghosts", "cut"),
@@ -61,14 +63,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     def body() -> int:
         from tqdm import tqdm
 
+        from pathlib import Path
+
+        from trafficval.artifacts import check_output_file
         from trafficval.config import ConfigError
         from trafficval.policy import load_policy
         from trafficval.sim.core import BatchedSim, driver_for
         from trafficval.sim.export import simulate, write_ngsim
 
+        stem = Path(args.policy).with_suffix("")
+        inputs = [stem.with_suffix(".npz"), stem.with_suffix(".json")]
+        out = check_output_file(args.out, inputs=inputs, what="--out")
+        check_output_file(out.with_name(out.stem + ".meta.json"), inputs=inputs, what="sidecar")
         config, _ = resolve_config(args, {"sim": {"n_vehicles": args.vehicles}})
-        if not args.minutes > 0:
-            raise ConfigError(f"--minutes must be > 0, got {args.minutes}")
         if args.envs < 1:
             raise ConfigError(f"--envs must be >= 1, got {args.envs}")
         n_steps = max(1, round(args.minutes * 60.0 / config.sim.step_s))

@@ -8,9 +8,11 @@ from collections.abc import Sequence
 from trafficval.cli.common import (
     EXIT_OK,
     add_config_arguments,
+    minutes_arg,
     print_summary,
     resolve_config,
     run_guarded,
+    seed_arg,
 )
 from trafficval.policy import PolicyError
 
@@ -24,7 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
         "rule; levels >= 1 come from --policies (trained there first if missing).",
     )
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--minutes", type=float, default=10.0, help="simulated minutes (default 10)")
+    p.add_argument(
+        "--minutes", type=minutes_arg, default=10.0, help="simulated minutes (default 10)"
+    )
     p.add_argument(
         "--levels",
         type=int,
@@ -39,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--policies", default=None, metavar="DIR",
         help="policy folder (default: DIR/policies, trained with the train settings if missing)",
     )  # fmt: skip
-    p.add_argument("--seed", type=int, default=None, help="seed (default: train.seed)")
+    p.add_argument("--seed", type=seed_arg, default=None, help="seed (default: train.seed)")
     add_config_arguments(p)
     return p
 
@@ -52,8 +56,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         from tqdm import tqdm
 
+        from trafficval.artifacts import check_output_dir
         from trafficval.synth import ensure_policies, synthesize
 
+        check_output_dir(args.out, what="--out")
         config, _ = resolve_config(args)
         seed = config.train.seed if args.seed is None else args.seed
         out = Path(args.out)

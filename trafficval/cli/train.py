@@ -20,6 +20,7 @@ from trafficval.cli.common import (
     print_summary,
     resolve_config,
     run_guarded,
+    seed_arg,
 )
 from trafficval.policy import PolicyError
 
@@ -39,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--learners", type=int, default=None, help="learners per ring (train.learners_per_env)"
     )
     p.add_argument("--vehicles", type=int, default=None, help="vehicles per ring (sim.n_vehicles)")
-    p.add_argument("--seed", type=int, default=None, help="seed (train.seed)")
+    p.add_argument("--seed", type=seed_arg, default=None, help="seed (train.seed)")
     p.add_argument(
         "--mixture",
         action="store_true",
@@ -123,8 +124,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def body() -> int:
+        from trafficval.artifacts import check_output_dir
         from trafficval.rl.levelk import train_levels
 
+        check_output_dir(args.out, what="--out")
         values = {
             "train": {
                 "levels": args.levels,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Iterable, Sequence
+from pathlib import Path
 
 import pandas as pd
 
@@ -87,9 +88,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def body() -> int:
+        from trafficval.artifacts import check_output_file
         from trafficval.validate import validate_files, write_results
 
         t0 = time.perf_counter()
+        pol = Path(args.policies)
+        policy_files = [*pol.glob("level-*.npz"), *pol.glob("level-*.json")] if pol.is_dir() else []
+        inputs = [args.steps, *policy_files, *([args.truth] if args.truth else [])]
+        check_output_file(args.out, inputs=inputs, what="--out")
         config, _ = resolve_config(
             args, {"validate": {"method": args.method, "n_limits": args.n_limits}}
         )
