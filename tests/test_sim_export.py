@@ -201,7 +201,9 @@ def test_cli_writes_an_ingestable_file_and_reports_errors(tmp_path: Path, capsys
     assert steps["state"].max() < StateSpace(SP).size
     assert sim_main(["--out", str(out), "--minutes", "0.1", "--quiet"]) == 0  # the rule
     assert sim_main(["--policy", str(tmp_path / "nope"), "--out", str(out), "--minutes", "1"]) == 2
-    assert sim_main(["--out", str(out), "--minutes", "0"]) == 2
+    with pytest.raises(SystemExit) as exit_:  # a usage error, before any work
+        sim_main(["--out", str(out), "--minutes", "0"])
+    assert exit_.value.code == 2
     assert sim_main(["--out", str(out), "--minutes", "1", "--vehicles", "5000"]) == 2
     err = capsys.readouterr().err
     assert err.count("trafficval: error:") == 3

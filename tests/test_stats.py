@@ -3,8 +3,8 @@
 The oracles in tests/data/oracles (exact enumeration for n <= 8, an exact recursion
 for n up to 716) are the main reference.  Independent checks back them up where they
 cannot be trusted in relative terms (tiny p-values), and where they do not reach
-(n = 10,000): full enumeration written here, an unbanded binomial recursion written here, 40-digit mpmath
-values, and binomial tails, which are exact for K = 2.
+(n = 10,000): full enumeration written here, an unbanded binomial recursion written
+here, 40-digit mpmath values, and binomial tails, which are exact for K = 2.
 """
 
 from __future__ import annotations

@@ -331,7 +331,9 @@ def load_config(
         except FileNotFoundError:
             raise ConfigError(f"{p}: settings file not found") from None
         except UnicodeDecodeError as exc:
-            raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start}); TOML must be UTF-8") from None
+            raise ConfigError(
+                f"{p}: not UTF-8 text (byte {exc.start}); TOML must be UTF-8"
+            ) from None
         except OSError as exc:
             raise ConfigError(f"{p}: cannot read the settings file ({exc.strerror})") from None
         except tomllib.TOMLDecodeError as exc:

@@ -78,7 +78,14 @@ import pandas as pd
 from trafficval import stats
 from trafficval.artifacts import file_sha256, provenance, read_parquet, write_parquet
 from trafficval.config import ConfigError, SpacesConfig, ValidateConfig
-from trafficval.policy import Policy, PolicyError, find_policies, load_policy, uniform_policy
+from trafficval.policy import (
+    Policy,
+    PolicyError,
+    check_one_run,
+    find_policies,
+    load_policy,
+    uniform_policy,
+)
 from trafficval.spaces import N_ACTIONS, StateSpace
 
 IntArray = npt.NDArray[np.int64]
@@ -473,6 +480,8 @@ def load_models(
 
     Every policy must use ``spaces`` (the data's state space), else a
     :class:`~trafficval.policy.PolicyError` names the file and the differing settings.
+    The policies of a directory must come from one training run (one ``run_id``,
+    :func:`~trafficval.policy.check_one_run`); a list of stems is the caller's choice.
     """
     if isinstance(policy_paths, (str, Path)):
         paths: Sequence[str | Path] = find_policies(policy_paths)
@@ -481,6 +490,9 @@ def load_models(
     else:
         paths = policy_paths
     models = [load_policy(p, spaces=spaces) for p in paths]
+    if isinstance(policy_paths, (str, Path)):
+        jsons = [Path(p).with_suffix(".json") for p in paths]
+        check_one_run(policy_paths, [(j, m.metadata) for j, m in zip(jsons, models, strict=True)])
     models.sort(key=lambda m: m.level)
     if uniform:
         models.append(uniform_policy(spaces))
@@ -507,13 +519,25 @@ def read_truth(path: str | Path) -> pd.DataFrame:
     if not p.is_file():
         raise FileNotFoundError(f"{p}: truth file not found")
     try:
-        df = pd.read_csv(p)
+        df = pd.read_csv(p, dtype=str, keep_default_na=False)
     except (pd.errors.ParserError, UnicodeDecodeError, pd.errors.EmptyDataError) as exc:
         raise ValidationError(f"{p}: not a readable CSV ({exc})") from None
     if "true_level" not in df.columns and "level" in df.columns:
         df = df.rename(columns={"level": "true_level"})
     if "vehicle_id" not in df.columns or "true_level" not in df.columns:
         raise ValidationError(f"{p}: truth table needs columns vehicle_id and level")
+    for col in ("vehicle_id", "true_level"):
+        num = pd.to_numeric(df[col], errors="coerce")
+        bad = num.isna() | (num != np.floor(num)) | (num < 0) | (num >= 2**63)
+        if bad.any():
+            i = int(np.flatnonzero(bad.to_numpy())[0])
+            raise ValidationError(
+                f"{p}: line {i + 2}: {col} must be a non-negative integer, got {df[col].iloc[i]!r}"
+            )
+        df[col] = num.astype(np.int64)
+    for col in ("location", "period"):
+        if col in df.columns:
+            df[col] = df[col].astype(str)
     keys = [k for k in DRIVER_KEYS if k in df.columns]
     if df.duplicated(keys).any():
         raise ValidationError(f"{p}: a driver appears twice (keys {', '.join(keys)})")
@@ -541,7 +565,8 @@ def validate_files(
     paths = find_policies(policies) if isinstance(policies, (str, Path)) else list(policies)
     if not paths:
         raise PolicyError(f"{policies}: no policies (level-*.json) in the directory")
-    models = load_models(paths, spaces)
+    # a directory as such: load_models checks that its policies are of one run
+    models = load_models(policies if isinstance(policies, (str, Path)) else paths, spaces)
     truth = read_truth(truth_path) if truth_path is not None else None
     inputs: dict[str, Any] = {
         "steps": {

@@ -47,21 +47,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     status 130; a closed output pipe (``trafficval config | head``) ends quietly with
     141, as a command killed by SIGPIPE would; warnings are one line each.
     """
-    from trafficval.cli.common import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED
-
     try:
         with warnings.catch_warnings():
             warnings.showwarning = _show_warning
             return _main(argv)
     except KeyboardInterrupt:
         print("trafficval: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return 130  # EXIT_INTERRUPTED (not imported: Ctrl-C may come while it loads)
     except BrokenPipeError:
         # stdout is gone: point it at /dev/null so the interpreter's final flush is quiet
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         os.close(devnull)
-        return EXIT_BROKEN_PIPE
+        return 141  # EXIT_BROKEN_PIPE
 
 
 def _show_warning(

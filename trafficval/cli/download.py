@@ -53,7 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     p.add_argument(
         "--app-token", metavar="TOKEN", default=None,
-        help="Socrata application token for higher rate limits (default: $SOCRATA_APP_TOKEN)",
+        help="Socrata application token for higher rate limits, sent only to the base URL's "
+        "host (default: $SOCRATA_APP_TOKEN)",
     )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bar, notices or summary")
     return p

@@ -61,9 +61,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def body() -> int:
-        from tqdm import tqdm
-
         from pathlib import Path
+
+        from tqdm import tqdm
 
         from trafficval.artifacts import check_output_file
         from trafficval.config import ConfigError

@@ -21,6 +21,7 @@ level, confusion matrix true level x best-accepted level). Replace their stub in
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -30,7 +31,7 @@ from typing import Any
 import pandas as pd
 
 from trafficval import __version__
-from trafficval.artifacts import file_sha256, write_text_atomic
+from trafficval.artifacts import atomic_path, file_sha256, write_text_atomic
 from trafficval.config import ReportConfig, SpacesConfig
 from trafficval.validate import ValidationError, alpha_of, comparisons, headline, summarize
 
@@ -188,7 +189,8 @@ def build_report(
     for sec in built:
         for f in sec.figures:
             path = out / f"{f.name}.png"
-            path.write_bytes(f.png)
+            with atomic_path(path) as tmp:
+                tmp.write_bytes(f.png)
             figures.append(path)
         for t in [*sec.tables, *sec.extra_csv]:
             if t.csv:
@@ -203,9 +205,36 @@ def build_report(
     write_text_atomic(html_path, render_html(ctx.config.title, subtitle, built))
     write_text_atomic(md_path, render_markdown(ctx.config.title, subtitle, built))
     mode = _file_mode()
-    for path in [html_path, md_path, *tables]:  # atomic writes make 0600 files; a report
-        path.chmod(mode)  # is meant to be read (served, shared) like the PNGs beside it
+    for path in [html_path, md_path, *figures, *tables]:  # atomic writes make 0600 files;
+        path.chmod(mode)  # a report is meant to be read (served, shared)
+    _replace_manifest(out, [html_path, md_path, *figures, *tables])
     return ReportFiles(out, html_path, md_path, figures, tables)
+
+
+MANIFEST = ".trafficval-report.json"
+"""The files a report wrote into its folder, so the next report can remove its stale ones."""
+
+
+def _replace_manifest(out: Path, written: Sequence[Path]) -> None:
+    """Record this report's files; remove those an earlier report wrote and this one did not.
+
+    A report into an old report folder would otherwise leave figures and tables of
+    sections that no longer exist (a recovery proof of synthetic data beside real
+    results, say). Only files an earlier report listed are removed, never others.
+    """
+    names = sorted({p.name for p in written})
+    old: list[str] = []
+    try:
+        loaded = json.loads((out / MANIFEST).read_text(encoding="utf-8"))
+        if isinstance(loaded, dict) and isinstance(loaded.get("files"), list):
+            old = [str(n) for n in loaded["files"]]
+    except (OSError, ValueError):
+        pass
+    for name in set(old) - set(names):
+        stale = out / name
+        if Path(name).name == name and not name.startswith(".") and stale.is_file():
+            stale.unlink()
+    write_text_atomic(out / MANIFEST, json.dumps({"files": names}, indent=1))
 
 
 def _file_mode() -> int:
@@ -227,14 +256,26 @@ def write_report(
     from trafficval.validate import read_results
 
     results, meta = read_results(results_path)
+    if results.empty:
+        raise ValidationError(
+            f"{results_path}: the results table is empty (no driver state was compared with "
+            "any model): nothing to report"
+        )
     inputs = {str(results_path): file_sha256(results_path)}
     steps = steps_meta = None
     if steps_path is not None:
+        digest = file_sha256(steps_path) if Path(steps_path).is_file() else None
+        recorded = meta.get("inputs", {}).get("steps", {}).get("sha256")
+        if digest is not None and recorded and digest != recorded:
+            raise ValidationError(
+                f"{steps_path}: not the decision-step table the results were computed from "
+                f"(SHA-256 {digest[:12]}..., the results record {recorded[:12]}...)"
+            )
         try:
             steps, steps_meta = read_steps(steps_path)
         except ValueError as exc:
             raise ValidationError(str(exc)) from None
-        inputs[str(steps_path)] = file_sha256(steps_path)
+        inputs[str(steps_path)] = digest or file_sha256(steps_path)
     ctx = make_context(
         results, meta, config=config, steps=steps, steps_meta=steps_meta, inputs=inputs
     )
