@@ -5,8 +5,10 @@ does: the ``$select=count(*)`` query, CSV pages cut by ``$limit``/``$offset`` ov
 ``$order=:id`` and filtered by ``$where=location='...'``, every field quoted, nulls
 empty, chunked transfer encoding, optionally gzip. :class:`Fault` makes chosen
 requests fail: an HTTP status, a connection closed mid-page, a page with a row too
-few, a header with a column missing, or no answer at all. Every request is recorded
-so that tests can say what was asked for (and what was not).
+few, a header with a column missing, no answer at all, or paging that ignores
+``$offset``. With ``redirect_to`` set, every request is instead redirected to another
+server (another origin). Every request, and the headers it came with, is recorded so
+that tests can say what was asked for (and what was not), and what was sent along.
 """
 
 from __future__ import annotations
@@ -106,7 +108,10 @@ class Fault:
     ``kind``: ``status`` (answer HTTP ``status``), ``cut`` (close the connection after
     ``cut_bytes`` of the body), ``drop_row`` (a complete page with its middle row
     missing), ``bad_header`` (the last column left out), ``hang`` (no answer until
-    the server stops or ``hang_s`` passes). ``offset``: only data requests at that
+    the server stops or ``hang_s`` passes), ``ignore_offset`` (the rows from offset 0,
+    whatever ``$offset`` says, as a proxy or endpoint that drops the parameter does),
+    ``overlap`` (the rows from ``$offset - 1``: pages that share a row, the right
+    count of rows in all). ``offset``: only data requests at that
     ``$offset``; None: any data request; ``count=True``: the count query instead.
     ``times``: how many matching requests it hits.
     """
@@ -127,6 +132,11 @@ class FakeSoda:
     faults: list[Fault] = field(default_factory=list)
     requests: list[dict[str, str]] = field(default_factory=list)
     chunk_bytes: int = 256
+    # the HTTP headers of each request, parallel to ``requests`` (names in lower case)
+    headers: list[dict[str, str]] = field(default_factory=list)
+    # "http://127.0.0.1:PORT": answer every request with a redirect to the same path there
+    redirect_to: str | None = None
+    redirect_status: int = 302
 
     def __post_init__(self) -> None:
         self._lock = threading.Lock()
@@ -153,9 +163,13 @@ class FakeSoda:
         self._thread.join(5)
 
     @property
-    def url(self) -> str:
+    def origin(self) -> str:
         assert self._server is not None
-        return f"http://127.0.0.1:{self._server.server_address[1]}{RESOURCE}"
+        return f"http://127.0.0.1:{self._server.server_address[1]}"
+
+    @property
+    def url(self) -> str:
+        return f"{self.origin}{RESOURCE}"
 
     # -- what was asked
 
@@ -207,12 +221,21 @@ def _handler_for(soda: FakeSoda) -> type[BaseHTTPRequestHandler]:
             self.wfile.write(body)
             self.close_connection = True
 
+        def _redirect(self, location: str) -> None:
+            self.send_response(soda.redirect_status)
+            self.send_header("Location", location)
+            self.send_header("Content-Length", "0")
+            self.end_headers()
+
         def do_GET(self) -> None:
             parts = urllib.parse.urlsplit(self.path)
             query = urllib.parse.parse_qs(parts.query, keep_blank_values=True)
             params = {k: v[-1] for k, v in query.items()}
             with soda._lock:
                 soda.requests.append(params)
+                soda.headers.append({k.lower(): v for k, v in self.headers.items()})
+            if soda.redirect_to is not None:
+                return self._redirect(soda.redirect_to + self.path)
             if parts.path != RESOURCE:
                 return self._fail(404, "not found")
             where = re.fullmatch(r"location='([^']*)'", params.get("$where", ""))
@@ -237,7 +260,12 @@ def _handler_for(soda: FakeSoda) -> type[BaseHTTPRequestHandler]:
                 if any(c not in FIELDS for c in columns):
                     return self._fail(400, "no such column")
                 limit = int(params.get("$limit", "1000"))
-                page = rows[offset : offset + limit]
+                start = offset
+                if fault is not None and fault.kind == "ignore_offset":
+                    start = 0
+                if fault is not None and fault.kind == "overlap":
+                    start = max(0, offset - 1)
+                page = rows[start : start + limit]
                 if fault is not None and fault.kind == "drop_row" and page:
                     del page[len(page) // 2]
                 if fault is not None and fault.kind == "bad_header":

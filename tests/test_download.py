@@ -6,12 +6,14 @@ closed port, with short back-offs and time-outs so that no request loop can run 
 
 from __future__ import annotations
 
+import email.message
 import io
 import itertools
 import json
 import socket
 import sys
 import time
+import urllib.request
 from pathlib import Path
 
 import pytest
@@ -233,7 +235,8 @@ def test_a_changed_data_set_restarts_the_partial_download(tmp_path: Path) -> Non
         server.faults = [Fault("cut", offset=300)]
         with pytest.raises(NetworkError):
             fetch(tmp_path / "ngsim", server, retries=0)
-        extra = [dict(r, vehicle_id="99") for r in rows[:40] if r["location"] == "us-101"]
+        added = [r for r in rows[:40] if r["location"] == "us-101"]
+        extra = [dict(r, vehicle_id=str(100 + i)) for i, r in enumerate(added)]  # new keys
         server.rows = rows + extra
         n = len(server.us101_rows())
         logs: list[str] = []
@@ -349,6 +352,200 @@ def test_an_empty_answer_to_the_count_is_an_error(tmp_path: Path) -> None:
     with FakeSoda([r for r in ngsim_rows() if r["location"] != "us-101"]) as server:
         with pytest.raises(VerifyError, match="no rows for location='us-101'"):
             fetch(tmp_path, server)
+
+
+def test_a_server_that_ignores_offset_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Six copies of page 1 add up to the right count: only the rows can tell."""
+    rows = ngsim_rows()
+    out = tmp_path / "ngsim"
+    with FakeSoda(rows) as server:
+        server.faults = [Fault("ignore_offset", times=100)]
+        with pytest.raises(VerifyError) as err:
+            fetch(out, server)
+        msg = str(err.value)
+        assert "\n" not in msg
+        assert "the server ignored $offset: the page at offset 100 repeats the rows " in msg
+        assert "from offset 0" in msg
+        assert [int(r["$offset"]) for r in server.data_requests()] == [0, 100]  # stopped there
+        assert not list(out.glob("us101-*.csv")) and not (out / dl.MANIFEST_NAME).exists()
+        args = ["download", "us101", "--out", str(out), "--base-url", server.url]
+        assert main([*args, "--page-rows", "100", "--quiet"]) == 2
+        err_text = capsys.readouterr().err.strip()
+        assert err_text.startswith("trafficval: error: ") and "\n" not in err_text
+        assert "ignored $offset" in err_text
+        server.faults = []  # the server mended: the re-run resumes with what was good
+        before = len(server.requests)
+        fetch(out, server)
+        assert [int(r["$offset"]) for r in server.requests[before + 1 :]] == [100, 200, 300,
+                                                                              400, 500]  # fmt: skip
+    assert outputs(out) == clean_copy(tmp_path, rows)
+
+
+def test_a_resumed_page_that_starts_again_from_the_top_is_refused(tmp_path: Path) -> None:
+    """A cut page asked for again at ``offset + rows held`` must not get its start again."""
+    rows = ngsim_rows()
+    out = tmp_path / "ngsim"
+    with FakeSoda(rows) as server:
+        server.faults = [Fault("cut", offset=0, cut_bytes=1500), Fault("ignore_offset", times=100)]
+        with pytest.raises(VerifyError) as err:
+            fetch(out, server, retries=2)
+        resumed = int(server.data_requests()[1]["$offset"])
+        assert 0 < resumed < 100
+        assert f"the page at offset {resumed} repeats the rows from offset 0" in str(err.value)
+        assert not list(out.glob("us101-*.csv")) and not (out / dl.MANIFEST_NAME).exists()
+        server.faults = []
+        fetch(out, server)
+    assert outputs(out) == clean_copy(tmp_path, rows)
+
+
+def test_pages_that_share_rows_are_refused_as_duplicates(tmp_path: Path) -> None:
+    """Pages cut from ``$offset - 1``: every first row is new, the count is right."""
+    rows = ngsim_rows()
+    out = tmp_path / "ngsim"
+    with FakeSoda(rows) as server:
+        server.faults = [Fault("overlap", times=100)]
+        with pytest.raises(VerifyError) as err:
+            fetch(out, server)
+        msg = str(err.value)
+        # row 99 ends page 0 and starts page 100; the later shifts cancel out, row 599 is lost
+        assert "\n" not in msg and "duplicate rows" in msg and "1 repeated row in all" in msg
+        assert "$offset" in msg and "re-run" in msg
+        assert not list(out.glob("us101-*.csv")) and not (out / dl.MANIFEST_NAME).exists()
+        server.faults = []
+        before = len(server.requests)
+        fetch(out, server)  # the bad pages were discarded: all fetched again
+        assert [int(r["$offset"]) for r in server.requests[before + 1 :]] == [0, 100, 200, 300,
+                                                                              400, 500]  # fmt: skip
+    assert outputs(out) == clean_copy(tmp_path, rows)
+
+
+def _manifest_variants(good: str) -> dict[str, str]:
+    data = json.loads(good)
+    no_files = dict(data, files={}, total_rows=0)
+    no_total = {k: v for k, v in data.items() if k != "total_rows"}
+    wrong_total = dict(data, total_rows=data["total_rows"] + 1)
+    period = sorted(data["files"])[0]
+    moved = dict(data["files"][period], file="../elsewhere.csv")
+    outside = dict(data, files={**data["files"], period: moved})
+    return {
+        "empty": "", "blank": "  \n", "garbled": good[: len(good) // 2], "a list": "[]",
+        "no files": json.dumps(no_files), "files a list": json.dumps(dict(data, files=[])),
+        "no total": json.dumps(no_total), "wrong total": json.dumps(wrong_total),
+        "file outside": json.dumps(outside),
+    }  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "variant", ["empty", "blank", "garbled", "a list", "no files", "files a list", "no total",
+                "wrong total", "file outside"],
+)  # fmt: skip
+def test_a_manifest_that_records_nothing_is_never_success(
+    tmp_path: Path, soda: FakeSoda, capsys: pytest.CaptureFixture[str], variant: str
+) -> None:
+    out = tmp_path / "ngsim"
+    first = fetch(out, soda)
+    manifest = out / dl.MANIFEST_NAME
+    manifest.write_text(_manifest_variants(manifest.read_text())[variant])
+    with pytest.raises(VerifyError) as err:
+        fetch(out, soda)
+    msg = str(err.value)
+    assert msg.startswith(f"{manifest}: ") and "\n" not in msg and "--force" in msg
+    with pytest.raises(VerifyError):
+        dl.verify_files(out)
+    code = main(["download", "us101", "--out", str(out), "--base-url", soda.url])
+    cap = capsys.readouterr()
+    assert code == 2 and "already present" not in cap.out
+    repaired = fetch(out, soda, force=True)
+    assert repaired.fetched and repaired.sha256s == first.sha256s and len(repaired.files) == 3
+
+
+def test_a_manifest_with_no_files_in_an_empty_folder_is_not_a_download(
+    tmp_path: Path, soda: FakeSoda, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "ngsim"
+    out.mkdir()
+    (out / dl.MANIFEST_NAME).write_text(json.dumps(
+        {"format": 1, "dataset": "8ect-6jqj", "location": "us-101", "source_url": soda.url,
+         "total_rows": 0, "files": {}}
+    ))  # fmt: skip
+    code = main(["download", "us101", "--out", str(out), "--base-url", soda.url])
+    cap = capsys.readouterr()
+    assert code == 2 and "already present, verified" not in cap.out
+    assert "lists no files" in cap.err and "--force" in cap.err
+    assert main(["download", "us101", "--out", str(out), "--base-url", soda.url,
+                 "--page-rows", "100", "--force"]) == 0  # fmt: skip
+    assert "downloaded and verified" in capsys.readouterr().out
+    assert len(outputs(out)) == 3
+
+
+# ---------------------------------------------------------------- the app token
+
+
+@pytest.mark.parametrize("status", [301, 302, 307, 308])
+def test_the_app_token_never_follows_a_redirect_to_another_origin(
+    tmp_path: Path, status: int
+) -> None:
+    rows = ngsim_rows()
+    token = "s3cret-app-token"
+    out = tmp_path / "ngsim"
+    with FakeSoda(rows) as other, FakeSoda(rows, redirect_status=status) as front:
+        front.redirect_to = other.origin  # another port: another origin
+        result = fetch(out, front, app_token=token)
+        assert len(front.requests) == len(other.requests) == 7  # the count and six pages
+        assert other.requests == front.requests  # the same queries, answered there
+        assert all(h.get("x-app-token") == token for h in front.headers)
+        assert not [h for h in other.headers if token in json.dumps(h)]
+    assert result.fetched and result.total_rows == 600 and result.source_url == front.url
+    assert dl.verify_files(out) == []
+    assert outputs(out) == clean_copy(tmp_path, rows)
+
+
+def test_the_cli_token_from_the_environment_stays_home(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    token = "env-app-token"
+    monkeypatch.setenv("SOCRATA_APP_TOKEN", token)
+    with FakeSoda(ngsim_rows()) as other, FakeSoda(ngsim_rows()) as front:
+        front.redirect_to = other.origin
+        args = ["download", "us101", "--out", str(tmp_path), "--base-url", front.url]
+        assert main([*args, "--page-rows", "100", "--quiet"]) == 0
+        assert front.headers and all(h.get("x-app-token") == token for h in front.headers)
+        assert other.headers and not [h for h in other.headers if token in json.dumps(h)]
+
+
+def test_where_a_redirect_may_take_the_token() -> None:
+    base = "https://data.example.org/resource/8ect-6jqj.csv"
+    home = dl._origin(base)
+
+    def follow(to: str, *, frm: str = base, token: str | None = "tok") -> str | None:
+        handler = dl._TokenRedirects(token, home)
+        request = dl._request(frm, token, home)
+        new = handler.redirect_request(
+            request, io.BytesIO(b""), 302, "Found", email.message.Message(), to
+        )
+        assert isinstance(new, urllib.request.Request) and new.full_url == to
+        sent = {k.lower(): v for k, v in new.header_items()}
+        assert "user-agent" in sent  # the other headers are kept
+        return sent.get("x-app-token")
+
+    assert dl._request(base, "tok", home).get_header("X-app-token") == "tok"
+    assert dl._request("https://mirror.example.net/x.csv", "tok", home).get_header(
+        "X-app-token") is None  # fmt: skip
+    assert follow("https://data.example.org/resource/other.csv?$limit=5") == "tok"
+    assert follow("https://DATA.example.org:443/resource/x.csv") == "tok"  # same origin
+    assert follow("https://mirror.example.net/resource/x.csv") is None  # another host
+    assert follow("https://data.example.org:8443/resource/x.csv") is None  # another port
+    assert follow("https://data.example.org.evil.test/x.csv") is None
+    # back home after a hop elsewhere: home may have the token again
+    assert follow(base, frm="https://mirror.example.net/x.csv") == "tok"
+    with pytest.raises(NetworkError, match=r"redirect from https to http .*app token"):
+        follow("http://data.example.org/resource/x.csv")
+    with pytest.raises(NetworkError, match="from https to http"):
+        follow("http://mirror.example.net/x.csv")
+    # without a token there is nothing to protect
+    assert follow("http://mirror.example.net/x.csv", token=None) is None
 
 
 # ---------------------------------------------------------------- network errors

@@ -32,22 +32,31 @@ Verified and atomic
 Every page's header must be the 25 requested columns (the ones
 :data:`trafficval.ingest.CSV_COLUMNS` names, in SODA's lowercase spelling), every
 page must hold exactly the rows it should, and the period files together must hold
-the server's row count. The SHA-256 of each period file is recorded in
+the server's row count. Counts alone do not show that the pages are different rows:
+a server (or proxy) that ignores ``$offset`` sends page 1 again and again, in the
+right number. So every answer's first row must not be one that began an earlier page
+(or the page being resumed), and no period file may hold a (Vehicle_ID, Frame_ID,
+Location) twice. The SHA-256 of each period file is recorded in
 ``<out>/us101-download.json`` on the first download; later runs check the files
-against it (without the network when all are present) and report any difference.
+against it (without the network when all are present) and report any difference; a
+manifest that records nothing (empty, garbled, no files) is an error, never "present".
 Period files are completed under ``.us101-download/`` and renamed into place, so a
 file under its final name is always whole.
 
 Only the standard library speaks HTTP (``urllib``); transient failures (connection
 errors, time-outs, a transfer cut short, HTTP 408/429/5xx) are retried a bounded
 number of times with exponential back-off; anything else, or a failure that
-outlasts the retries, is one plain line (:class:`NetworkError`).
+outlasts the retries, is one plain line (:class:`NetworkError`). The app token
+(``X-App-Token``) goes only to the origin (scheme, host, port) of the base URL: it is
+dropped on a redirect elsewhere, and with a token set a redirect from https to http is
+refused (:class:`_TokenRedirects`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import http.client
 import json
 import os
@@ -84,6 +93,7 @@ LOCATION = "us-101"
 FIELDS: tuple[str, ...] = tuple(c.lower() for c in CSV_COLUMNS)
 WHERE = f"location='{LOCATION}'"
 ORDER = ":id"  # Socrata's row id: the documented minimum for a stable order across pages
+TOKEN_HEADER = "X-App-Token"  # Socrata's application token header
 
 PAGE_ROWS = 50_000  # the SODA 2.0 maximum of $limit (2.1 endpoints have none)
 RETRIES = 4  # retries of one request after the first attempt
@@ -96,7 +106,7 @@ STATE_DIR = ".us101-download"
 MANIFEST_NAME = "us101-download.json"
 OTHER_PERIODS = "other-periods"  # rows whose clock origin matches no study window
 _MANIFEST_FORMAT = 1
-_STATE_FORMAT = 1
+_STATE_FORMAT = 2  # 2: with the first-row digests of the completed pages
 
 ProgressFn = Callable[[int, int], None]
 
@@ -214,18 +224,93 @@ def _retry_after(value: str | None) -> float | None:
         return None  # an HTTP date: fall back to our own back-off
 
 
-def _open(url: str, timeout_s: float, app_token: str | None) -> http.client.HTTPResponse:
-    """GET ``url``; failures become :class:`_Transient` or :class:`_Fatal`."""
+_Origin = tuple[str, str, int]  # scheme, host, port: what "the same site" means for a token
+_DEFAULT_PORTS = {"http": 80, "https": 443}
+
+
+def _origin(url: str) -> _Origin:
+    """``(scheme, host, port)`` of ``url``, lower case, the default port filled in.
+
+    A port that is not a number gives port -1, which matches no configured origin (so
+    a token is never sent there).
+    """
+    parts = urllib.parse.urlsplit(url)
+    scheme = parts.scheme.lower()
+    try:
+        port = parts.port
+    except ValueError:
+        port = -1
+    if port is None:
+        port = _DEFAULT_PORTS.get(scheme, -1)
+    return scheme, (parts.hostname or "").lower(), port
+
+
+def _request(url: str, app_token: str | None, token_origin: _Origin) -> urllib.request.Request:
+    """The GET request for ``url``: the app token only if ``url`` is on ``token_origin``."""
     headers = {
         "User-Agent": f"trafficval/{__version__} (+NGSIM US-101 download)",
         "Accept": "text/csv",
         "Accept-Encoding": "gzip",
     }
-    if app_token:
-        headers["X-App-Token"] = app_token
-    request = urllib.request.Request(url, headers=headers)
+    if app_token and _origin(url) == token_origin:
+        headers[TOKEN_HEADER] = app_token
+    return urllib.request.Request(url, headers=headers)
+
+
+class _TokenRedirects(urllib.request.HTTPRedirectHandler):
+    """Follow redirects, but let the app token reach only the configured origin.
+
+    urllib's own handler copies every header of a request onto the redirected one,
+    so a redirect to another host (a CDN, a mirror, a hijacked DNS name) would be
+    handed the user's Socrata token. Here the token is dropped on every hop and put
+    back only when the hop leads to the origin (scheme, host, port) of the base URL.
+    With a token set, a redirect from https to http is refused outright: it means a
+    downgrade we did not ask for, and following it would expose the rest of the
+    exchange (and, were the target the configured origin, the token) in clear text.
+    """
+
+    def __init__(self, app_token: str | None, token_origin: _Origin) -> None:
+        super().__init__()
+        self.app_token = app_token
+        self.token_origin = token_origin
+
+    def redirect_request(
+        self, req: urllib.request.Request, fp: Any, code: int, msg: str,
+        headers: Any, newurl: str,
+    ) -> urllib.request.Request | None:  # fmt: skip
+        if self.app_token and (
+            urllib.parse.urlsplit(req.full_url).scheme.lower() == "https"
+            and urllib.parse.urlsplit(newurl).scheme.lower() == "http"
+        ):
+            with contextlib.suppress(Exception):
+                fp.close()
+            host = urllib.parse.urlsplit(req.full_url).netloc
+            raise NetworkError(
+                f"{host}: refusing a redirect from https to http ({newurl}) with an app token "
+                "set: use an https base URL that does not redirect, or drop the app token"
+            )
+        new = super().redirect_request(req, fp, code, msg, headers, newurl)
+        if new is None:
+            return None
+        for name in [n for n, _ in new.header_items() if n.lower() == TOKEN_HEADER.lower()]:
+            new.remove_header(name)
+        if self.app_token and _origin(new.full_url) == self.token_origin:
+            new.add_header(TOKEN_HEADER, self.app_token)
+        return new
+
+
+def _open(
+    url: str, timeout_s: float, app_token: str | None, token_origin: _Origin
+) -> http.client.HTTPResponse:
+    """GET ``url``; failures become :class:`_Transient` or :class:`_Fatal`.
+
+    ``app_token`` goes only to ``token_origin`` (the base URL's), redirects included
+    (:class:`_TokenRedirects`).
+    """
+    request = _request(url, app_token, token_origin)
+    opener = urllib.request.build_opener(_TokenRedirects(app_token, token_origin))
     try:
-        response = urllib.request.urlopen(request, timeout=timeout_s)
+        response = opener.open(request, timeout=timeout_s)
     except urllib.error.HTTPError as exc:
         wait = _retry_after(exc.headers.get("Retry-After") if exc.headers else None)
         reason = f"HTTP {exc.code} {exc.reason}".strip()
@@ -299,11 +384,15 @@ class _State:
     header: str
     next_offset: int = 0
     periods: dict[str, dict[str, int]] = field(default_factory=dict)  # label -> rows, bytes
+    # digest of each completed page's first row -> the page's offset: a page that starts
+    # with a row seen at the top of an earlier one means the server ignored $offset
+    firsts: dict[str, int] = field(default_factory=dict)
 
     def to_json(self) -> str:
         return json.dumps(
             {"format": _STATE_FORMAT, "query": self.query, "expected_rows": self.expected_rows,
-             "header": self.header, "next_offset": self.next_offset, "periods": self.periods},
+             "header": self.header, "next_offset": self.next_offset, "periods": self.periods,
+             "firsts": self.firsts},
             indent=1, sort_keys=True,
         )  # fmt: skip
 
@@ -314,8 +403,9 @@ class _State:
             raise ValueError("unknown state format")
         periods = {str(k): {"rows": int(v["rows"]), "bytes": int(v["bytes"])}
                    for k, v in d["periods"].items()}  # fmt: skip
+        firsts = {str(k): int(v) for k, v in d["firsts"].items()}
         return cls(str(d["query"]), int(d["expected_rows"]), str(d["header"]),
-                   int(d["next_offset"]), periods)  # fmt: skip
+                   int(d["next_offset"]), periods, firsts)  # fmt: skip
 
 
 def _part_name(period: str) -> str:
@@ -324,6 +414,20 @@ def _part_name(period: str) -> str:
 
 def _page_part(state_dir: Path, offset: int) -> Path:
     return state_dir / f"page-{offset:012d}.part"
+
+
+def _row_digest(line: bytes) -> str:
+    """A short digest of one CSV data line (as stored: no line end)."""
+    return hashlib.sha256(line).hexdigest()[:32]
+
+
+def _first_line(path: Path) -> bytes | None:
+    """The first line of ``path`` without its line end; None if it holds no complete line."""
+    if not path.exists():
+        return None
+    with open(path, "rb") as fh:
+        line = fh.readline()
+    return line[:-1] if line.endswith(b"\n") else None
 
 
 def _trim_to_lines(path: Path) -> int:
@@ -370,17 +474,44 @@ def _exclusive(state_dir: Path) -> Iterator[None]:
 
 
 def _read_manifest(path: Path) -> dict[str, Any] | None:
+    """The recorded download at ``path``, or None if there is no manifest.
+
+    Anything else that is not a whole record is refused, never taken for one: an empty
+    or garbled file, or one listing no files, would otherwise make every run report
+    "already present, verified" without checking a single byte. A manifest whose
+    rows do not add up to its total, or that names a file that is not the period's
+    own (``../x.csv``), is not one this module wrote either.
+    """
     if not path.exists():
         return None
+
+    def bad(problem: str) -> VerifyError:
+        return VerifyError(f"{path}: {problem}; delete it or re-run with --force to download again")
+
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        raise bad("unreadable download manifest") from None
+    if not text.strip():
+        raise bad("empty download manifest")
+    try:
+        data = json.loads(text)
         files = data["files"]
-        for entry in files.values():
-            str(entry["file"]), int(entry["rows"]), str(entry["sha256"])
+        total = int(data["total_rows"])
+        rows = 0
+        for period, entry in files.items():
+            name, n, sha = str(entry["file"]), int(entry["rows"]), str(entry["sha256"])
+            if name != period_file_name(str(period)) or Path(name).name != name:
+                raise ValueError(f"file {name!r} for period {period!r}")
+            if n < 0 or len(sha) != 64 or not all(c in "0123456789abcdef" for c in sha):
+                raise ValueError(f"bad entry for period {period!r}")
+            rows += n
     except (ValueError, KeyError, TypeError, AttributeError):
-        raise VerifyError(
-            f"{path}: unreadable download manifest; delete it or re-run with --force"
-        ) from None
+        raise bad("unreadable download manifest") from None
+    if not files:
+        raise bad("the download manifest lists no files")
+    if rows != total:
+        raise bad(f"the download manifest's files hold {rows:,} rows but its total is {total:,}")
     return data  # type: ignore[no-any-return]
 
 
@@ -408,7 +539,8 @@ def verify_files(out_dir: str | Path) -> list[str]:
     VerifyError
         If a present file's SHA-256 differs from the recorded one: the bytes changed
         after the download (an edit, a partial copy, disk trouble), and analyses
-        based on them would not be of the official data.
+        based on them would not be of the official data. Also if there is no manifest,
+        or it is not a whole record (empty, garbled, listing no files).
     """
     out = Path(out_dir)
     manifest = _read_manifest(out / MANIFEST_NAME)
@@ -452,6 +584,7 @@ class _Download:
         self.log = log
         self.state_dir = out / STATE_DIR
         self.host = urllib.parse.urlsplit(url).netloc
+        self.origin = _origin(url)  # the only place the app token may go
         self.header = ",".join(f'"{f}"' for f in FIELDS)
         base = {"$select": ",".join(FIELDS), "$where": WHERE, "$order": ORDER}
         self.query = f"{url}?{urllib.parse.urlencode(base)}"
@@ -488,7 +621,7 @@ class _Download:
                 assert last is not None
                 self._sleep_before(attempt - 1, last)
             try:
-                with _open(url, self.timeout_s, self.app_token) as response:
+                with _open(url, self.timeout_s, self.app_token, self.origin) as response:
                     body = b"\n".join(ln for batch in _lines(response) for ln in batch)
             except _Transient as exc:
                 last = exc
@@ -523,10 +656,36 @@ class _Download:
                 f"columns ({detail}); the data set's layout may have changed"
             )
 
-    def _stream(self, url: str, part: Path, offset: int) -> int:
-        """Append the data rows at ``url`` to ``part``; return how many were appended."""
+    def _check_new(self, line: bytes, start: int, seen: Mapping[str, int]) -> None:
+        """Refuse an answer for ``$offset = start`` whose first row was seen at the top before.
+
+        With ``$order=:id`` every offset starts at a different row; a first row that
+        already began an earlier page (or the page being resumed) means the server, or
+        a proxy, ignored ``$offset`` and sent the same rows again. The row counts would
+        still add up, so only the rows can tell.
+        """
+        prev = seen.get(_row_digest(line))
+        if prev is not None:
+            raise VerifyError(
+                f"{self.host}: the server ignored $offset: the page at offset {start:,} repeats "
+                f"the rows from offset {prev:,} (the same first row), so its pages cannot be "
+                f"put together; nothing was written under a final name; try again later, or "
+                f"download the CSV by hand from {DATASET_PAGE}"
+            )
+
+    def _stream(
+        self, url: str, part: Path, offset: int, start: int, seen: Mapping[str, int]
+    ) -> int:
+        """Append the data rows at ``url`` (``$offset = start``) to ``part``; return how many.
+
+        ``seen`` maps first-row digests to offsets (:meth:`_check_new`); the answer is
+        checked before any of it is written, so that the part stays good.
+        """
         rows = 0
-        with _open(url, self.timeout_s, self.app_token) as response, open(part, "ab") as out:
+        with (
+            _open(url, self.timeout_s, self.app_token, self.origin) as response,
+            open(part, "ab") as out,
+        ):
             header_seen = False
             for batch in _lines(response):
                 if not header_seen:
@@ -535,6 +694,8 @@ class _Download:
                     batch = batch[1:]
                     if not batch:
                         continue
+                if rows == 0:
+                    self._check_new(batch[0], start, seen)
                 out.write(b"\n".join(batch) + b"\n")
                 out.flush()
                 rows += len(batch)
@@ -546,8 +707,11 @@ class _Download:
                 )
         return rows
 
-    def fetch_page(self, offset: int, want: int) -> Path:
-        """Fetch rows ``[offset, offset + want)`` into their page part, resuming it."""
+    def fetch_page(self, offset: int, want: int, firsts: Mapping[str, int]) -> Path:
+        """Fetch rows ``[offset, offset + want)`` into their page part, resuming it.
+
+        ``firsts``: the first-row digests of the pages already done (``_State.firsts``).
+        """
         part = _page_part(self.state_dir, offset)
         last: _Transient | None = None
         for attempt in range(self.retries + 1):
@@ -566,8 +730,11 @@ class _Download:
                 "$offset": str(offset + have),
             }
             url = f"{self.url}?{urllib.parse.urlencode(params)}"
+            seen = dict(firsts)
+            if have and (top := _first_line(part)) is not None:
+                seen[_row_digest(top)] = offset  # a resumed page must not start over
             try:
-                got = self._stream(url, part, offset)
+                got = self._stream(url, part, offset, offset + have, seen)
             except _Transient as exc:
                 last = exc
                 continue
@@ -704,8 +871,11 @@ class _Download:
                 while state.next_offset < expected:
                     offset = state.next_offset
                     want = min(self.page_rows, expected - offset)
-                    part = self.fetch_page(offset, want)
+                    part = self.fetch_page(offset, want, state.firsts)
+                    top = _first_line(part)
                     self.split_page(part, offset, state)
+                    if top is not None:
+                        state.firsts[_row_digest(top)] = offset
                     state.next_offset = offset + want
                     self.save_state(state)
                     part.unlink()
@@ -731,6 +901,62 @@ class _Download:
             self._report = report
             self._close_bar = bar.close
 
+    def _duplicates(self, period: str) -> tuple[int, str]:
+        """Rows of ``period``'s part that repeat a key, and the first such key in words."""
+        part = self.state_dir / _part_name(period)
+        names = ["vehicle_id", "frame_id", "location", "global_time"]
+        try:
+            table = pacsv.read_csv(
+                part, convert_options=pacsv.ConvertOptions(
+                    include_columns=names, column_types=dict.fromkeys(names, pa.string())
+                ),
+            )  # fmt: skip
+            vid, frame, gt = (_numbers(table[c]) for c in ("vehicle_id", "frame_id", "global_time"))
+        except (pa.ArrowInvalid, ValueError) as exc:
+            self._reset()
+            raise VerifyError(
+                f"{part}: not readable NGSIM CSV ({str(exc).splitlines()[0]}); the partial "
+                "download was discarded, re-run to download again"
+            ) from None
+        location = table["location"].combine_chunks().dictionary_encode()
+        loc = np.asarray(location.indices.fill_null(-1).to_numpy(zero_copy_only=False), float)
+        origin = np.zeros_like(vid)
+        if period == OTHER_PERIODS:  # several clock origins: each is its own period
+            origin = np.nan_to_num(np.rint(gt - FRAME_MS * frame), nan=-1.0)
+        order = np.lexsort((origin, loc, frame, vid))
+        keys = np.stack([vid, frame, loc, origin])[:, order]
+        dup = np.all(keys[:, 1:] == keys[:, :-1], axis=0)  # NaN ids never compare equal
+        if not dup.any():
+            return 0, ""
+        i = order[int(np.flatnonzero(dup)[0])]
+        where = str(location.dictionary[int(loc[i])]) if loc[i] >= 0 else ""
+        example = f"period {period}, vehicle {vid[i]:.0f}, frame {frame[i]:.0f}, location {where}"
+        return int(dup.sum()), example
+
+    def _check_unique(self, periods: list[str]) -> None:
+        """Refuse period files that hold one (Vehicle_ID, Frame_ID, Location) twice.
+
+        Every page can start with a new row and the rows add up to the server's count
+        while pages still overlap (a server that pages from ``$offset - 1``, an order
+        that shifts between requests), other rows then missing; ingest would refuse
+        such a file too. Rows of no study window (``other-periods``) may come from
+        several clock origins, which are then part of the key, as ingest keys its
+        periods by clock origin. The partial download is discarded, so that a re-run
+        fetches every page again.
+        """
+        found = [self._duplicates(period) for period in periods]
+        total = sum(n for n, _ in found)
+        if total:
+            first = next(what for n, what in found if n)
+            self._reset()
+            raise VerifyError(
+                f"{self.host}: the pages hold duplicate rows ({first}; {total:,} repeated "
+                f"row{'s' if total != 1 else ''} in all): the server repeated rows across "
+                "pages (it does not page reliably by $offset) or the data set has duplicates; "
+                "nothing was written under a final name and the partial download was "
+                "discarded: re-run to download again"
+            )
+
     def finish(self, state: _State, recorded: Mapping[str, Any] | None) -> DownloadResult:
         """Verify the period parts, record their checksums, move them into place."""
         total = sum(p["rows"] for p in state.periods.values())
@@ -739,6 +965,7 @@ class _Download:
                 f"{self.state_dir}: the period files hold {total:,} rows, the server counted "
                 f"{state.expected_rows:,}; delete that folder and re-run"
             )
+        self._check_unique(sorted(state.periods))
         files: dict[str, dict[str, Any]] = {}
         for period in sorted(state.periods):
             part = self.state_dir / _part_name(period)
@@ -844,7 +1071,8 @@ def download_us101(
         Ignore the recorded checksums and any partial download: start over and record
         new checksums.
     app_token : str, optional
-        A Socrata application token (``X-App-Token``), for higher rate limits.
+        A Socrata application token (``X-App-Token``), for higher rate limits; sent
+        only to the base URL's origin, never along a redirect to another one.
     log : callable, optional
         Receives one-line notices (resuming, a partial download discarded).
 
@@ -859,8 +1087,9 @@ def download_us101(
     NetworkError
         The server cannot be reached, or kept failing beyond the retries.
     VerifyError
-        Wrong columns or row counts from the server, or files on disk that no longer
-        match the recorded checksums.
+        Wrong columns or row counts from the server, pages that repeat rows (a server
+        ignoring ``$offset``), files on disk that no longer match the recorded
+        checksums, or a manifest that records nothing.
     """
     if page_rows < 1:
         raise DownloadError(f"page rows must be >= 1, got {page_rows}")
