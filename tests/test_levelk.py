@@ -145,6 +145,7 @@ def _files(stem: Path) -> dict[str, Any]:
     with np.load(stem.with_suffix(".npz")) as z:
         arrays = {k: z[k] for k in z.files}
     meta = drop_volatile(json.loads(stem.with_suffix(".json").read_text()))
+    meta.pop("run_id")  # one fresh id per training run, by design
     diag = read_diagnostics(stem)
     assert diag is not None
     return {"arrays": arrays, "meta": meta, "episodes": diag.episodes, "top": diag.top_states}

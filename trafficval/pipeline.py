@@ -8,8 +8,10 @@ what was made before with the same settings, and records what it did:
     the decision-step table (the ingest cache makes a re-run cheap);
 ``<out>/policies/level-k.{npz,json}``
     the level-k policies, reused when a copy made with the same ``spaces``,
-    ``sim``, ``reward``, ``learner`` and ``train`` settings, seed and trafficval
-    version exists in the cache (``$TRAFFICVAL_CACHE/policies/<digest>``);
+    ``sim``, ``reward``, ``learner`` and ``train`` settings, seed, trafficval
+    version and code (:func:`trafficval.artifacts.code_digest`) exists in the cache
+    (``$TRAFFICVAL_CACHE/policies/<digest>-<version>-<code>``, see
+    :func:`ensure_trained`);
 ``<out>/results.parquet``
     the validation results, with ``true_level`` when the data have a truth table;
 ``<out>/index.html``, ``summary.md``, figures and tables
@@ -30,18 +32,24 @@ from __future__ import annotations
 
 import os
 import shutil
+import tempfile
 import time
+import uuid
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from trafficval import artifacts
 from trafficval.config import Config
-from trafficval.policy import Policy
+from trafficval.policy import RUN_ID, Policy
 
 DATA_SUFFIXES = (".txt", ".csv", ".zip", ".gz", ".bz2")
 DEMO_MINUTES = 10.0
 DEMO_ENVS = 4
+CACHE_MANIFEST = "SHA256SUMS"
+"""Checksums of a policy-cache entry (``sha256sum -c`` format), written last."""
 
 
 class NoDataError(FileNotFoundError):
@@ -91,12 +99,18 @@ def no_data_message(directory: Path) -> str:
 
 
 def policy_cache_dir(config: Config) -> Path:
+    """The cache folder of the policies ``config`` trains: keyed by settings, version, code.
+
+    The settings key is the trainer's own digest, so the cache key and
+    :func:`~trafficval.rl.levelk.policies_match` never disagree; the code digest
+    because an edit under the same version trains other policies.
+    """
     from trafficval import __version__
     from trafficval.dataset import default_cache_dir
     from trafficval.rl.levelk import config_digest
 
-    # the trainer's own digest, so the cache key and policies_match never disagree
-    return default_cache_dir() / "policies" / f"{config_digest(config)}-{__version__}"
+    code = artifacts.code_digest()[:16]
+    return default_cache_dir() / "policies" / f"{config_digest(config)}-{__version__}-{code}"
 
 
 def ensure_trained(
@@ -109,7 +123,12 @@ def ensure_trained(
 ) -> tuple[Path, bool]:
     """Policies for levels 1..K in ``out``, trained or copied from the cache.
 
-    Returns the policy folder and whether cached policies were reused.
+    Returns the policy folder and whether existing policies were reused. Used in
+    this order: the set already in ``out/policies`` if it matches ``config``; the
+    cache entry (:func:`policy_cache_dir`) if every file of it matches the checksum
+    recorded when it was written (a truncated or replaced file is ignored with a
+    warning naming it); else a new training, stored in the cache afterwards. Both
+    copies are atomic as a set: built in a staging folder, then moved into place.
     ``progress`` is a :class:`trafficval.rl.levelk.TrainingProgress` (or None).
     """
     from trafficval.rl.levelk import policies_match, train_levels
@@ -118,44 +137,179 @@ def ensure_trained(
     if not retrain and policies_match(target, config):
         return target, True
     cached = policy_cache_dir(config)
-    if use_cache and not retrain and policies_match(cached, config):
-        _copy_policies(cached, target)
+    if use_cache and not retrain and _restore_cached(cached, target, config):
         return target, True
     train_levels(config, target, progress=progress)
     if use_cache:
-        _copy_policies(target, cached)
+        _store_cached(target, cached)
     return target, False
 
 
-def _save_models(models: Mapping[int, Policy], trained: Path, directory: Path) -> Path:
-    """Save the demo's observable-action models, with the training diagnostics beside them."""
-    from trafficval.policy import save_policy
+def _read_manifest(cached: Path) -> dict[str, str] | None:
+    """``{file name: sha256}`` of a cache entry, or ``None`` (with a warning) if unusable."""
+    manifest = cached / CACHE_MANIFEST
+    try:
+        lines = manifest.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError):
+        _cache_warning(f"{manifest}: missing or unreadable (incomplete cache entry)")
+        return None
+    sums: dict[str, str] = {}
+    for line in lines:
+        digest, _, name = line.partition("  ")
+        ok = len(digest) == 64 and all(c in "0123456789abcdef" for c in digest)
+        if not ok or not name or name != Path(name).name or name.startswith("."):
+            _cache_warning(f"{manifest}: malformed line {line[:80]!r}")
+            return None
+        sums[name] = digest
+    if not sums:
+        _cache_warning(f"{manifest}: lists no files")
+        return None
+    return sums
 
+
+def _cache_warning(problem: str) -> None:
+    warnings.warn(f"{problem}; the cached policies are not used", RuntimeWarning, stacklevel=3)
+
+
+def _restore_cached(cached: Path, target: Path, config: Config) -> bool:
+    """Install the cache entry ``cached`` as the set of ``target`` if it is intact and fits.
+
+    Each file is copied into a staging folder and the copy checked against the
+    manifest (what is checked is what is used); only a complete, verified set that
+    :func:`~trafficval.rl.levelk.policy_mismatch` accepts replaces ``target``'s set.
+    """
+    from trafficval.artifacts import file_sha256
+    from trafficval.policy import install_policy_set
+    from trafficval.rl.levelk import policy_mismatch, set_files
+
+    if not cached.is_dir():
+        return False
+    sums = _read_manifest(cached)
+    if sums is None:
+        return False
+    target.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".cache-", dir=target))
+    try:
+        for name, digest in sums.items():
+            src, copy = cached / name, staging / name
+            try:
+                shutil.copyfile(src, copy)
+            except OSError as exc:
+                _cache_warning(f"{src}: unreadable ({exc.strerror or exc})")
+                return False
+            if file_sha256(copy) != digest:
+                _cache_warning(
+                    f"{src}: does not match its checksum in {CACHE_MANIFEST} (truncated or "
+                    "replaced)"
+                )
+                return False
+        why = policy_mismatch(staging, config)
+        if why is not None:
+            _cache_warning(f"{cached}: {why.replace(str(staging), str(cached))}")
+            return False
+        install_policy_set(staging, target, set_files(target))
+        return True
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _store_cached(trained: Path, cached: Path) -> None:
+    """Copy the trained set of ``trained`` into the cache entry ``cached``, as a whole.
+
+    The copy is built in a staging folder beside the entry, its checksums written
+    last, and the folder renamed onto the entry (replacing a bad one). A cache that
+    cannot be written only costs a retraining later: a warning, not an error.
+    """
+    from trafficval.artifacts import file_sha256, write_text_atomic
+    from trafficval.rl.levelk import set_files
+
+    try:
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{cached.name}.", dir=cached.parent))
+    except OSError as exc:
+        warnings.warn(f"{cached}: policy cache not written ({exc})", RuntimeWarning, stacklevel=2)
+        return
+    try:
+        lines = []
+        for p in set_files(trained):
+            shutil.copyfile(p, staging / p.name)
+            lines.append(f"{file_sha256(staging / p.name)}  {p.name}")
+        write_text_atomic(staging / CACHE_MANIFEST, "\n".join(lines) + "\n")
+        _replace_dir(staging, cached)
+    except OSError as exc:
+        warnings.warn(f"{cached}: policy cache not written ({exc})", RuntimeWarning, stacklevel=2)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _replace_dir(new: Path, dst: Path) -> None:
+    """Rename the folder ``new`` onto ``dst``, moving an existing ``dst`` aside first."""
+    old = dst.with_name(f".{dst.name}.old-{uuid.uuid4().hex[:8]}")
+    try:
+        os.replace(dst, old)
+    except FileNotFoundError:
+        pass
+    try:
+        os.replace(new, dst)
+    except OSError:
+        if not dst.is_dir():  # another process's entry is as good as ours
+            raise
+    finally:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _save_models(models: Mapping[int, Policy], trained: Path, directory: Path) -> Path:
+    """Save the demo's observable-action models, with the training diagnostics beside them.
+
+    The models carry the ``run_id`` of the trained policies they were estimated from,
+    and replace the previous models of ``directory`` as one set (staging folder), so
+    the folder never mixes two runs (:func:`trafficval.policy.check_one_run`).
+    """
+    from trafficval.policy import folder_run_id, install_policy_set, save_policy
+
+    run_id = folder_run_id(trained)
     directory.mkdir(parents=True, exist_ok=True)
-    for level, model in models.items():
-        save_policy(model, directory / f"level-{level}")
-    for extra in (*trained.glob("*.diagnostics.csv"), *trained.glob("*.top-states.csv")):
-        shutil.copy2(extra, directory / extra.name)
+    old = [
+        p
+        for pattern in ("level-*.json", "level-*.npz", "*.diagnostics.csv", "*.top-states.csv")
+        for p in directory.glob(pattern)
+        if p.is_file()
+    ]
+    staging = Path(tempfile.mkdtemp(prefix=".models-", dir=directory))
+    try:
+        for level, model in models.items():
+            meta = {**model.metadata, RUN_ID: run_id} if run_id else model.metadata
+            save_policy(replace(model, metadata=meta), staging / f"level-{level}")
+        for extra in (*trained.glob("*.diagnostics.csv"), *trained.glob("*.top-states.csv")):
+            shutil.copy2(extra, staging / extra.name)
+        install_policy_set(staging, directory, old)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     return directory
 
 
 def _add_level0(directory: Path, config: Config) -> None:
-    """Save the level-0 rule beside the trained levels (it drives part of the demo)."""
-    from trafficval.policy import save_policy
+    """Save the level-0 rule beside the trained levels (it drives part of the demo).
+
+    It joins their set: the same ``run_id``, and a ``kind`` that the next training
+    or cache copy into the folder replaces. One of an earlier run is rewritten.
+    """
+    from trafficval.policy import PolicyError, read_policy_metadata, save_policy
+    from trafficval.rl.levelk import ADDED_LEVEL0_KIND
     from trafficval.sim.level0 import level0_policy
 
-    if not (directory / "level-0.json").is_file():
-        save_policy(level0_policy(config.spaces), directory / "level-0")
-
-
-def _copy_policies(src: Path, dst: Path) -> None:
-    dst.mkdir(parents=True, exist_ok=True)
-    # JSON last: a policy whose JSON exists is complete (trafficval.policy)
-    files = sorted(p for p in src.iterdir() if p.is_file())
-    for p in sorted(files, key=lambda p: p.suffix == ".json"):
-        tmp = dst / f".{p.name}.tmp"
-        shutil.copy2(p, tmp)
-        os.replace(tmp, dst / p.name)
+    run_id = read_policy_metadata(directory / "level-1").get(RUN_ID)
+    if (directory / "level-0.json").is_file():
+        try:
+            if read_policy_metadata(directory / "level-0").get(RUN_ID) == run_id:
+                return
+        except PolicyError:
+            pass
+    rule = level0_policy(config.spaces)
+    meta = {**rule.metadata, "kind": ADDED_LEVEL0_KIND}
+    if run_id is not None:
+        meta[RUN_ID] = run_id
+    save_policy(replace(rule, metadata=meta), directory / "level-0")
 
 
 def run(

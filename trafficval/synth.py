@@ -25,7 +25,7 @@ import numpy as np
 
 from trafficval.artifacts import provenance
 from trafficval.config import Config
-from trafficval.policy import Policy, PolicyError, find_policies, load_policy
+from trafficval.policy import Policy, PolicyError, check_one_run, find_policies, load_policy
 from trafficval.sim.core import BatchedSim, driver_for, mixture_assignment
 from trafficval.sim.export import ExportSummary, export_run
 
@@ -46,14 +46,22 @@ class SynthResult:
 def load_level_policies(
     directory: str | Path, levels: Sequence[int], config: Config
 ) -> dict[int, Policy | None]:
-    """Policies for ``levels`` from a directory (level 0 is the rule: ``None``)."""
+    """Policies for ``levels`` from a directory (level 0 is the rule: ``None``).
+
+    The directory's policies must be of one training run
+    (:func:`~trafficval.policy.check_one_run`): the levels of a mixture are meant to
+    be trained on each other, not taken from two runs.
+    """
     wanted = {int(k) for k in levels if int(k) != 0}
     found: dict[int, Policy | None] = {0: None} if 0 in levels else {}
     if wanted:
+        loaded = []
         for stem in find_policies(directory):
             pol = load_policy(stem, spaces=config.spaces)
+            loaded.append((stem.with_suffix(".json"), pol.metadata))
             if pol.level in wanted:
                 found[pol.level] = pol
+        check_one_run(directory, loaded)
         missing = sorted(wanted - set(found))
         if missing:
             raise PolicyError(

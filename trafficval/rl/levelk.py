@@ -64,10 +64,18 @@ Files (``DIR``) and cache check
 -------------------------------
 ``DIR/level-k.{npz,json}`` (:func:`~trafficval.policy.save_policy`) and the
 diagnostics beside them (:mod:`trafficval.rl.diagnostics`). The JSON records the
-settings, the seeds, the step counts, the wall time, the trafficval version and
-:func:`config_digest`; :func:`policies_match` uses them to tell whether a folder
-already holds the policies a config would train. ``DIR`` holds one training run:
-files of an earlier ``trafficval train`` in it are removed first.
+settings, the seeds, the step counts, the wall time, the trafficval version,
+:func:`config_digest`, the digest of the code that trained it
+(:func:`trafficval.artifacts.code_digest`) and the ``run_id`` its set shares;
+:func:`policies_match` uses them to tell whether a folder already holds the
+policies a config would train.
+
+``DIR`` holds one training run, replaced as a whole: the new set is built in a
+staging folder ``DIR/.train-XXXX/`` and only when every level is written are its
+files moved into ``DIR`` (JSON last) and the files of the previous run that the new
+set does not replace removed (:func:`~trafficval.policy.install_policy_set`). An
+interrupted or failed training removes its staging folder and leaves the previous
+set as it was; the user's other files in ``DIR`` are never touched.
 
 Randomness: level k draws only from ``SeedSequence(train.seed, spawn_key=(k,))``
 (sim, learner sampling and mixture placement get one child each), so the same
@@ -80,7 +88,10 @@ import dataclasses
 import json
 import math
 import os
+import shutil
+import tempfile
 import time
+import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,10 +100,18 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from trafficval import __version__
+from trafficval import __version__, artifacts
 from trafficval.artifacts import provenance
 from trafficval.config import Config, ConfigError
-from trafficval.policy import FORMAT, Policy, save_policy
+from trafficval.policy import (
+    FORMAT,
+    RUN_ID,
+    Policy,
+    PolicyError,
+    install_policy_set,
+    read_policy_metadata,
+    save_policy,
+)
 from trafficval.rl.diagnostics import (
     EPISODES_SUFFIX,
     TOP_STATES_SUFFIX,
@@ -116,6 +135,8 @@ FloatArray = npt.NDArray[np.float64]
 
 KIND = "level-k best response (Jaakkola-Singh-Jordan), trafficval train"
 LEVEL0_KIND = "level-0 rule (DESIGN.md), trafficval train"
+ADDED_LEVEL0_KIND = "level-0 rule (DESIGN.md), added beside trained levels by trafficval run"
+"""The level-0 rule the demo pipeline saves beside a trained set: part of that set."""
 NEIGHBOUR_EVERY = 10
 """Global steps between two measurements of the learners' neighbours (~2 % of the time)."""
 TRACE_MEMORY_LIMIT = 8 * 2**30
@@ -462,6 +483,7 @@ def _policy_metadata(
         "seed": tr.seed,
         "level_seed": {"entropy": tr.seed, "spawn_key": [level]},
         "config_digest": config_digest(config),
+        "code_digest": artifacts.code_digest(),
         "episodes": tr.episodes,
         "steps_per_episode": tr.steps_per_episode,
         "n_envs": tr.n_envs,
@@ -485,60 +507,79 @@ def _policy_metadata(
 
 # ---------------------------------------------------------------------- all levels
 def _ours(json_path: Path) -> bool:
-    try:
-        meta = json.loads(json_path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+    try:  # size-capped and checked: the folder may hold anything under a policy's name
+        meta = read_policy_metadata(json_path)
+    except PolicyError:
         return False
-    return isinstance(meta, dict) and meta.get("kind") in (KIND, LEVEL0_KIND)
+    return meta.get("kind") in (KIND, LEVEL0_KIND, ADDED_LEVEL0_KIND)
+
+
+def set_files(directory: Path) -> list[Path]:
+    """The files of the ``trafficval train`` set in ``directory``: what a new set replaces.
+
+    For every ``level-*.json`` made by ``trafficval train`` (its ``kind``): the JSON,
+    the npz and the diagnostics; and the training plots. Other files are the user's.
+    """
+    files: list[Path] = []
+    for js in sorted(directory.glob("level-*.json")):
+        if js.is_file() and _ours(js):
+            stem = js.with_suffix("")
+            files += [p for p in (js, stem.with_suffix(".npz"), *diagnostics_paths(stem))
+                      if p.is_file()]  # fmt: skip
+    files += [directory / name for name in PLOT_FILES if (directory / name).is_file()]
+    return files
 
 
 def clear_previous(directory: Path) -> list[Path]:
     """Remove the files of an earlier ``trafficval train`` in ``directory`` (JSON first)."""
-    removed = []
-    for js in sorted(directory.glob("level-*.json")):
-        if not _ours(js):
-            continue
-        stem = js.with_suffix("")
-        for p in (js, stem.with_suffix(".npz"), *diagnostics_paths(stem)):
-            if p.exists():
-                p.unlink()
-                removed.append(p)
-    for name in PLOT_FILES:
-        if (directory / name).exists():
-            (directory / name).unlink()
-            removed.append(directory / name)
+    removed = sorted(set_files(directory), key=lambda p: p.suffix != ".json")
+    for p in removed:
+        p.unlink(missing_ok=True)
     return removed
 
 
 def train_levels(
     config: Config, out_dir: str | Path, *, progress: TrainingProgress | None = None
 ) -> list[Path]:
-    """Train levels 1..``train.levels`` in turn and write them to ``out_dir``.
+    """Train levels 1..``train.levels`` in turn and write them to ``out_dir`` as one set.
 
-    Each level's diagnostics are written before its policy, the policy's JSON last
-    (:func:`~trafficval.policy.save_policy`), so a policy whose JSON exists is
-    complete with its diagnostics. Returns the policy stems (``level-0`` first when
-    ``train.save_level0``).
+    The set is built in a staging folder inside ``out_dir`` and replaces the previous
+    set only when complete (module docstring, Files): an interrupt or error leaves
+    the previous set untouched and no staging folder. Every policy of the set (level
+    0 too) carries one fresh ``run_id``. Within a level the diagnostics are written
+    before the policy, the policy's JSON last. Returns the policy stems in
+    ``out_dir`` (``level-0`` first when ``train.save_level0``).
     """
     check_training(config)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    clear_previous(out)
+    run_id = uuid.uuid4().hex
     policies: dict[int, Policy] = {}
-    stems: list[Path] = []
-    for k in range(1, config.train.levels + 1):
-        result = train_level(k, policies, config, progress=progress)
-        stem = out / f"level-{k}"
-        write_diagnostics(stem, result.diagnostics)
-        stems.append(save_policy(result.policy, stem))
-        policies[k] = result.policy
-        if result.level0_visits is not None:
-            level0 = _level0_policy(config, result.level0_visits)
-            stems.insert(0, save_policy(level0, out / "level-0"))
-        if progress is not None:
-            diag = dataclasses.replace(result.diagnostics, stem=stem)
-            progress.end_level(dataclasses.replace(result, diagnostics=diag))
-    return stems
+    names: list[str] = []
+    staging = Path(tempfile.mkdtemp(prefix=".train-", dir=out))
+    try:
+        for k in range(1, config.train.levels + 1):
+            result = train_level(k, policies, config, progress=progress)
+            write_diagnostics(staging / f"level-{k}", result.diagnostics)
+            save_policy(_with_run(result.policy, run_id), staging / f"level-{k}")
+            names.append(f"level-{k}")
+            policies[k] = result.policy
+            if result.level0_visits is not None:
+                level0 = _with_run(_level0_policy(config, result.level0_visits), run_id)
+                save_policy(level0, staging / "level-0")
+                names.insert(0, "level-0")
+            if progress is not None:
+                diag = dataclasses.replace(result.diagnostics, stem=out / f"level-{k}")
+                progress.end_level(dataclasses.replace(result, diagnostics=diag))
+        install_policy_set(staging, out, set_files(out))
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return [out / name for name in names]
+
+
+def _with_run(policy: Policy, run_id: str) -> Policy:
+    """``policy`` with ``run_id`` in its metadata (the arrays are the same objects)."""
+    return dataclasses.replace(policy, metadata={**policy.metadata, RUN_ID: run_id})
 
 
 def _level0_policy(config: Config, visits: IntArray) -> Policy:
@@ -550,6 +591,7 @@ def _level0_policy(config: Config, visits: IntArray) -> Policy:
         "visits": "visits of the level-0 drivers in the level-1 training traffic",
         "seed": config.train.seed,
         "config_digest": config_digest(config),
+        "code_digest": artifacts.code_digest(),
     }
     return dataclasses.replace(base, visits=visits, metadata=meta)
 
@@ -603,10 +645,14 @@ def policy_mismatch(directory: str | Path, config: Config) -> str | None:
     Checks, for every level 1..``train.levels`` (and level 0 with ``train.save_level0``):
     both files exist, the JSON is a trafficval policy of that level made by
     ``trafficval train`` with the same :func:`config_digest` (all settings and the
-    seed) and the same trafficval version. The arrays are not read.
+    seed), the same trafficval version and the same code
+    (:func:`trafficval.artifacts.code_digest`: an edit does not change the version),
+    and all levels carry one ``run_id`` (one training run). The arrays are not read.
     """
     d = Path(directory)
     digest = config_digest(config)
+    code = artifacts.code_digest()
+    first_run: tuple[Path, object] | None = None
     levels = ([0] if config.train.save_level0 else []) + list(range(1, config.train.levels + 1))
     for k in levels:
         js, npz = d / f"level-{k}.json", d / f"level-{k}.npz"
@@ -614,7 +660,7 @@ def policy_mismatch(directory: str | Path, config: Config) -> str | None:
             return f"{js.with_suffix('')}: policy missing"
         try:
             meta = json.loads(js.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
+        except (OSError, ValueError, RecursionError):
             return f"{js}: unreadable"
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             return f"{js}: not a trafficval policy"
@@ -624,6 +670,19 @@ def policy_mismatch(directory: str | Path, config: Config) -> str | None:
             return f"{js}: made with other settings ({_differences(meta, config)})"
         if meta.get("trafficval_version") != __version__:
             return f"{js}: made by trafficval {meta.get('trafficval_version')}, not {__version__}"
+        if meta.get("code_digest") != code:
+            made = meta.get("code_digest")
+            return (
+                f"{js}: made by other code (code digest {str(made)[:16] if made else 'none'}, "
+                f"not {code[:16]})"
+            )
+        if first_run is None:
+            first_run = (js, meta.get(RUN_ID))
+        elif meta.get(RUN_ID) != first_run[1]:
+            return (
+                f"{js}: run {meta.get(RUN_ID) or 'none'}, but {first_run[0].name} is of run "
+                f"{first_run[1] or 'none'} (not one training run)"
+            )
     return None
 
 
@@ -665,6 +724,7 @@ __all__ = [
     "opponent_levels",
     "policies_match",
     "policy_mismatch",
+    "set_files",
     "spread_learners",
     "train_level",
     "train_levels",
