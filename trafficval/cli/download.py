@@ -64,9 +64,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def body() -> int:
+        from trafficval.artifacts import check_output_dir
         from trafficval.download import default_out_dir, download_us101
 
-        out = Path(args.out) if args.out else default_out_dir()
+        out = check_output_dir(Path(args.out) if args.out else default_out_dir(), what="--out")
 
         def notice(message: str) -> None:
             if not args.quiet:

@@ -75,7 +75,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             ("data", ", ".join(p.name for p in summary.data)
              + (" (SYNTHETIC)" if summary.synthetic else "")),
             ("truth", str(summary.truth) if summary.truth else "-"),
-            ("policies", "reused (same settings, seed and version)" if summary.policies_reused
+            ("policies", "reused (same settings, seed, version and code)" if summary.policies_reused
              else "trained"),
             *summary.notes,
             *((f"{k} time", f"{v:.1f} s") for k, v in summary.stage_s.items()),
