@@ -195,6 +195,7 @@ def test_odd_but_usable_data_is_counted(tmp_path: Path, raw: pd.DataFrame) -> No
     frames, stats = read_source(write_whitespace(raw, tmp_path / "odd.txt"))
     assert stats.v_acc_clipped == 3
     assert stats.frame_gaps == 3
+    assert stats.excluded == {"rows_position_jump": 0} and stats.position_jumps == 0
     assert len(frames) == len(raw)
 
 
@@ -298,7 +299,7 @@ def test_second_ingest_of_an_old_file_does_not_hash_it(
     assert entry.read_bytes() == first_out.read_bytes()
     # the cold run parsed while hashing: the frame entry carries the file's digest
     digest = meta1["inputs"][0]["blake2b"]
-    assert list(cache.glob(f"frames-{digest[:32]}-us-101-v*.parquet"))
+    assert list(cache.glob(f"frames-{digest[:32]}-*.parquet"))
 
     def no_hash(path: object) -> str:
         raise AssertionError(f"hashed {path} again")
