@@ -206,4 +206,5 @@ def test_cli_writes_an_ingestable_file_and_reports_errors(tmp_path: Path, capsys
     assert exit_.value.code == 2
     assert sim_main(["--out", str(out), "--minutes", "1", "--vehicles", "5000"]) == 2
     err = capsys.readouterr().err
-    assert err.count("trafficval: error:") == 3
+    assert err.count("trafficval: error:") == 2
+    assert "argument --minutes: must be in (0, " in err  # argparse's usage error

@@ -113,10 +113,16 @@ def _sidecar(entry: Path) -> Path:
     return entry.with_name(entry.name + ".blake2b")
 
 
+def _entry_digest(entry: Path) -> str:
+    """BLAKE2b-256 of a cache entry's bytes (its seal; the inputs' digest is another matter)."""
+    with open(entry, "rb") as fh:
+        return hashlib.file_digest(fh, lambda: hashlib.blake2b(digest_size=32)).hexdigest()
+
+
 def seal(entry: Path) -> None:
     """Record the entry's BLAKE2b-256 and size beside it (written after the entry)."""
     st = entry.stat()
-    write_text_atomic(_sidecar(entry), f"{file_blake2b(entry)} {st.st_size}\n")
+    write_text_atomic(_sidecar(entry), f"{_entry_digest(entry)} {st.st_size}\n")
 
 
 def verified(entry: Path) -> bool:
@@ -134,7 +140,7 @@ def verified(entry: Path) -> bool:
             problem = "its checksum file is damaged"
         elif entry.stat().st_size != int(recorded[1]):
             problem = "its size differs from the recorded one (truncated or replaced)"
-        elif file_blake2b(entry) != recorded[0]:
+        elif _entry_digest(entry) != recorded[0]:
             problem = "its bytes differ from the recorded checksum"
     except FileNotFoundError:
         problem = "it has no checksum file (an interrupted write?)"
@@ -168,6 +174,7 @@ class IngestSummary:
     frame_rows: int = 0
     v_acc_clipped: int = 0
     frame_gaps: int = 0
+    position_jumps: int = 0
     decision_steps: int = 0
     drivers: int = 0
     excluded: dict[str, int] = field(default_factory=dict)
@@ -187,6 +194,7 @@ class IngestSummary:
         out += [
             ("v_Acc at the +-11.2 ft/s^2 clip", f"{self.v_acc_clipped:,} rows"),
             ("gaps in vehicles' frames", f"{self.frame_gaps:,}"),
+            ("position jumps kept (track continues)", f"{self.position_jumps:,}"),
             ("cache", self.cache),
             ("wall time", f"{self.wall_time_s:.2f} s"),
         ]
@@ -533,7 +541,9 @@ def _fill(summary: IngestSummary, rs: ReadStats, step_stats: list[StepStats]) ->
     summary.frames = total.frames
     summary.decision_steps = total.decision_steps
     summary.drivers = total.drivers
-    summary.excluded = total.excluded
+    # rows the reader left out (implausible excursions) first, then the steps' reasons
+    summary.excluded = {**rs.excluded, **total.excluded}
+    summary.position_jumps = rs.position_jumps
 
 
 def write_steps(steps: pd.DataFrame, meta: dict[str, Any], out: str | Path) -> None:

@@ -218,6 +218,31 @@ def _component_table(steps: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["component", "slot", "class_0", "class_1", "class_2"])
 
 
+_INGEST_ROWS = {
+    "rows_read": "rows read",
+    "rows_other_locations": "rows of other locations (not used)",
+    "vehicles": "vehicles",
+    "frames": "frames",
+    "decision_steps": "decision steps",
+    "drivers": "drivers",
+    "v_acc_clipped": "rows with v_Acc at the +-11.2 ft/s^2 clip",
+    "frame_gaps": "gaps in vehicles' frames",
+    "position_jumps": "position jumps kept (track continues)",
+}
+
+
+def _ingest_table(steps_meta: dict[str, object]) -> pd.DataFrame:
+    """The ingest summary (counts, and every exclusion by reason) from the steps' metadata."""
+    summary = steps_meta.get("summary")
+    if not isinstance(summary, dict):
+        return pd.DataFrame(columns=["what", "count"])
+    rows = [(label, summary[k]) for k, label in _INGEST_ROWS.items() if k in summary]
+    excluded = summary.get("excluded")
+    if isinstance(excluded, dict):
+        rows += [(f"excluded: {k.replace('_', ' ')}", v) for k, v in excluded.items()]
+    return pd.DataFrame(rows, columns=["what", "count"])
+
+
 def data(ctx: ReportContext) -> list[Section]:
     if ctx.steps is None:
         return []
@@ -273,6 +298,7 @@ def data(ctx: ReportContext) -> list[Section]:
         f"{len(steps):,} decision steps of "
         f"{len(steps[list(DRIVER_KEYS)].drop_duplicates()):,} drivers."
     ]
+    ingest = _ingest_table(ctx.steps_meta or {})
     return [
         Section(
             "data",
@@ -280,6 +306,11 @@ def data(ctx: ReportContext) -> list[Section]:
             paras,
             figures=figs,
             tables=[
+                *(
+                    [TableItem("ingest", "What the ingest read, kept and left out", ingest)]
+                    if len(ingest)
+                    else []
+                ),
                 TableItem("actions", "Actions", act_t),
                 TableItem(
                     "state_components",
