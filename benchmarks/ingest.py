@@ -46,10 +46,14 @@ def synth_period(rng: np.random.Generator, n_veh: int, n_frames: int, id0: int) 
     k = np.arange(veh.size) - np.repeat(np.cumsum(dur) - dur, dur)
     frame = start[veh] + k
     v0 = np.clip(rng.normal(8.0, 2.0, n_veh), 2.0, 20.0)
-    acc = rng.normal(0.0, 0.3, veh.size) * 0.2
+    acc = rng.normal(0.0, 0.3, veh.size) * 0.2  # speed change per frame (m/s)
     v = np.clip(v0[veh] + np.cumsum(acc) - np.repeat(np.cumsum(acc)[np.cumsum(dur) - dur], dur),
                 0.5, 25.0)  # fmt: skip
-    y = 640.0 * k / dur[veh] + rng.uniform(0, 0.5, n_veh)[veh]
+    # positions integrate the speeds (the ingest checks that displacement, speed and
+    # acceleration agree, as they do in NGSIM), then are scaled onto the 640 m section
+    step = v * 0.1
+    travelled = np.cumsum(step) - np.repeat(np.cumsum(step)[np.cumsum(dur) - dur], dur)
+    y = travelled + rng.uniform(0, 0.5, n_veh)[veh]
     lane0 = rng.integers(1, 6, n_veh)
     change = (k > dur[veh] // 2) & (rng.random(n_veh) < 0.3)[veh]
     lane = np.clip(lane0[veh] + change * rng.choice([-1, 1], n_veh)[veh], 1, 5)
@@ -69,7 +73,7 @@ def synth_period(rng: np.random.Generator, n_veh: int, n_frames: int, id0: int) 
         "v_Width": np.full(n, 6.5),
         "v_Class": np.full(n, 2, dtype=np.int64),
         "v_Vel": np.round(v * FT, 2),
-        "v_Acc": np.round(acc * FT, 2),
+        "v_Acc": np.round(acc / 0.1 * FT, 2),  # m/s^2: the change per frame over 0.1 s
         "Lane_ID": lane.astype(np.int64),
         "Preceding": np.zeros(n, dtype=np.int64),
         "Following": np.zeros(n, dtype=np.int64),
