@@ -38,24 +38,32 @@ ORIGINS_MS = (1118846980000, 1118847842000, 1118848757000)
 
 
 def synth_period(rng: np.random.Generator, n_veh: int, n_frames: int, id0: int) -> pa.Table:
-    """Vehicles crossing a 640 m section at about 8 m/s, entering uniformly in time."""
+    """Vehicles crossing a 640 m section at about 8 m/s, entering evenly in time.
+
+    The tracks are physically consistent, as NGSIM's are (the ingest checks it): the
+    vehicles of a lane share the lane's speed profile (a random walk), so they keep
+    their spacing (about 2.2 s, 18 m); positions integrate the speeds and v_Acc is the
+    speed change over the frame. 5% change lane half-way.
+    """
     dur = np.maximum(rng.normal(800, 150, n_veh).astype(np.int64), 200)
-    start = rng.integers(0, n_frames - 200, n_veh)
+    lane0 = rng.integers(1, 6, n_veh)
+    start = np.empty(n_veh, dtype=np.int64)
+    for ln in range(1, 6):  # evenly spaced entries per lane (5 iterations, not per row)
+        idx = np.flatnonzero(lane0 == ln)
+        start[idx] = np.linspace(0, n_frames - 200, idx.size, endpoint=False).astype(np.int64)
     dur = np.minimum(dur, n_frames - start)
     veh = np.repeat(np.arange(n_veh), dur)
     k = np.arange(veh.size) - np.repeat(np.cumsum(dur) - dur, dur)
     frame = start[veh] + k
-    v0 = np.clip(rng.normal(8.0, 2.0, n_veh), 2.0, 20.0)
-    acc = rng.normal(0.0, 0.3, veh.size) * 0.2  # speed change per frame (m/s)
-    v = np.clip(v0[veh] + np.cumsum(acc) - np.repeat(np.cumsum(acc)[np.cumsum(dur) - dur], dur),
-                0.5, 25.0)  # fmt: skip
-    # positions integrate the speeds (the ingest checks that displacement, speed and
-    # acceleration agree, as they do in NGSIM), then are scaled onto the 640 m section
-    step = v * 0.1
-    travelled = np.cumsum(step) - np.repeat(np.cumsum(step)[np.cumsum(dur) - dur], dur)
-    y = travelled + rng.uniform(0, 0.5, n_veh)[veh]
-    lane0 = rng.integers(1, 6, n_veh)
-    change = (k > dur[veh] // 2) & (rng.random(n_veh) < 0.3)[veh]
+    # per lane and frame: speed (m/s) as a clipped random walk, and its integral (m)
+    dv = rng.normal(0.0, 0.06, (6, n_frames))  # speed change per frame (m/s)
+    v_lane = np.clip(8.0 + np.cumsum(dv, axis=1), 3.0, 20.0)
+    y_lane = np.cumsum(v_lane * 0.1, axis=1)
+    acc_lane = np.diff(v_lane, axis=1, prepend=v_lane[:, :1]) / 0.1  # m/s^2
+    v = v_lane[lane0[veh], frame]
+    acc = acc_lane[lane0[veh], frame]
+    y = y_lane[lane0[veh], frame] - y_lane[lane0, start][veh] + 1.0
+    change = (k > dur[veh] // 2) & (rng.random(n_veh) < 0.05)[veh]
     lane = np.clip(lane0[veh] + change * rng.choice([-1, 1], n_veh)[veh], 1, 5)
     ramp = rng.random(n_veh) < 0.05
     lane = np.where(ramp[veh] & (k < 100), 7, lane)
@@ -73,7 +81,7 @@ def synth_period(rng: np.random.Generator, n_veh: int, n_frames: int, id0: int) 
         "v_Width": np.full(n, 6.5),
         "v_Class": np.full(n, 2, dtype=np.int64),
         "v_Vel": np.round(v * FT, 2),
-        "v_Acc": np.round(acc / 0.1 * FT, 2),  # m/s^2: the change per frame over 0.1 s
+        "v_Acc": np.round(acc * FT, 2),
         "Lane_ID": lane.astype(np.int64),
         "Preceding": np.zeros(n, dtype=np.int64),
         "Following": np.zeros(n, dtype=np.int64),
