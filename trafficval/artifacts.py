@@ -9,6 +9,7 @@ so an interrupted or failed run never leaves a half-written artefact.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import os
@@ -53,11 +54,8 @@ def check_output_file(
                 f"{p}: {what} is not a regular file (a device, FIFO or socket); refusing to "
                 "replace it"
             )
-        for inp in inputs:
-            q = Path(inp)
-            if q.exists() and os.path.samefile(p, q):
-                raise OutputError(f"{p}: {what} is the input {q}; refusing to overwrite it")
-    _check_parent(p, what)
+        _refuse_inputs(p, inputs, what)
+    _check_writable(p.parent, p, what)
     return p
 
 
@@ -67,27 +65,31 @@ def check_output_dir(
     """Refuse an output folder that is a file (an input above all) or cannot be written."""
     p = Path(path)
     if p.exists() and not p.is_dir():
-        for inp in inputs:
-            q = Path(inp)
-            if q.exists() and os.path.samefile(p, q):
-                raise OutputError(f"{p}: {what} is the input {q}; refusing to overwrite it")
+        _refuse_inputs(p, inputs, what)
         raise OutputError(f"{p}: {what} exists and is not a folder")
-    if p.is_dir() and not os.access(p, os.W_OK | os.X_OK):
-        raise OutputError(f"{p}: {what} is not writable")
-    if not p.exists():
-        _check_parent(p, what)
+    _check_writable(p, p, what)
     return p
 
 
-def _check_parent(p: Path, what: str) -> None:
-    """The nearest existing ancestor of ``p`` must be a writable folder."""
-    parent = p.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        raise OutputError(f"{p}: {what} lies under {parent}, which is not a folder")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise OutputError(f"{p}: {what} cannot be written ({parent} is not writable)")
+def _refuse_inputs(p: Path, inputs: Iterable[str | Path], what: str) -> None:
+    """``p`` (which exists) must not be any of ``inputs``: same path, link or inode."""
+    for inp in inputs:
+        q = Path(inp)
+        if q.exists() and os.path.samefile(p, q):
+            raise OutputError(f"{p}: {what} is the input {q}; refusing to overwrite it")
+
+
+def _check_writable(start: Path, p: Path, what: str) -> None:
+    """The nearest existing one of ``start`` and its ancestors must be a writable folder."""
+    folder = start
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise OutputError(f"{p}: {what} lies under {folder}, which is not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        if folder == p:
+            raise OutputError(f"{p}: {what} is not writable")
+        raise OutputError(f"{p}: {what} cannot be written ({folder} is not writable)")
 
 
 @contextlib.contextmanager
@@ -215,9 +217,6 @@ def read_parquet_metadata(path: str | Path) -> dict[str, Any]:
 def drop_volatile(meta: Mapping[str, Any]) -> dict[str, Any]:
     """Metadata without wall-clock fields, for comparing two runs bit for bit."""
     return {k: v for k, v in meta.items() if k not in ("created_utc", "wall_time_s")}
-
-
-import functools  # noqa: E402  (kept beside code_digest, its only user)
 
 
 @functools.cache

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -204,9 +203,6 @@ def build_report(
     html_path, md_path = out / "index.html", out / "summary.md"
     write_text_atomic(html_path, render_html(ctx.config.title, subtitle, built))
     write_text_atomic(md_path, render_markdown(ctx.config.title, subtitle, built))
-    mode = _file_mode()
-    for path in [html_path, md_path, *figures, *tables]:  # atomic writes make 0600 files;
-        path.chmod(mode)  # a report is meant to be read (served, shared)
     _replace_manifest(out, [html_path, md_path, *figures, *tables])
     return ReportFiles(out, html_path, md_path, figures, tables)
 
@@ -235,13 +231,6 @@ def _replace_manifest(out: Path, written: Sequence[Path]) -> None:
         if Path(name).name == name and not name.startswith(".") and stale.is_file():
             stale.unlink()
     write_text_atomic(out / MANIFEST, json.dumps({"files": names}, indent=1))
-
-
-def _file_mode() -> int:
-    """The mode a plain new file gets under the current umask."""
-    umask = os.umask(0)
-    os.umask(umask)
-    return 0o666 & ~umask
 
 
 def write_report(
