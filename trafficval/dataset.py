@@ -50,7 +50,7 @@ from typing import Any
 import pandas as pd
 import pyarrow as pa
 
-from trafficval import __version__
+from trafficval import __version__, artifacts
 from trafficval.artifacts import (
     atomic_path,
     check_output_file,
@@ -104,7 +104,7 @@ def _location_slug(location: str) -> str:
 def _inside(cache_dir: Path, name: str) -> Path:
     """``cache_dir / name``, checked to be a direct child (a defence beside the slugs)."""
     path = cache_dir / name
-    if path.parent != cache_dir or "/" in name or name.startswith("."):
+    if path.parent != cache_dir or name.startswith("."):
         raise ValueError(f"cache entry name {name!r} would leave {cache_dir}")
     return path
 
@@ -113,16 +113,12 @@ def _sidecar(entry: Path) -> Path:
     return entry.with_name(entry.name + ".blake2b")
 
 
-def _entry_digest(entry: Path) -> str:
-    """BLAKE2b-256 of a cache entry's bytes (its seal; the inputs' digest is another matter)."""
-    with open(entry, "rb") as fh:
-        return hashlib.file_digest(fh, lambda: hashlib.blake2b(digest_size=32)).hexdigest()
-
-
 def seal(entry: Path) -> None:
     """Record the entry's BLAKE2b-256 and size beside it (written after the entry)."""
     st = entry.stat()
-    write_text_atomic(_sidecar(entry), f"{_entry_digest(entry)} {st.st_size}\n")
+    # through the module: ``file_blake2b`` here names the inputs' digest, which a cache
+    # hit must not compute (tests replace it to prove that)
+    write_text_atomic(_sidecar(entry), f"{artifacts.file_blake2b(entry)} {st.st_size}\n")
 
 
 def verified(entry: Path) -> bool:
@@ -140,7 +136,7 @@ def verified(entry: Path) -> bool:
             problem = "its checksum file is damaged"
         elif entry.stat().st_size != int(recorded[1]):
             problem = "its size differs from the recorded one (truncated or replaced)"
-        elif _entry_digest(entry) != recorded[0]:
+        elif artifacts.file_blake2b(entry) != recorded[0]:
             problem = "its bytes differ from the recorded checksum"
     except FileNotFoundError:
         problem = "it has no checksum file (an interrupted write?)"
@@ -268,12 +264,12 @@ def _frames_cache_path(cache_dir: Path, digest: str, location: str, path: str | 
     """The frame-cache entry of a file: its content, its name, the location, the code."""
     if not _HEX64.fullmatch(digest):
         raise ValueError(f"not a BLAKE2b-256 hex digest: {digest!r}")
-    code = code_digest()[:12]
-    name = (
-        f"frames-{digest[:32]}-{_name_key(path)}-{_location_slug(location)}-{code}"
-        f"-v{CACHE_FORMAT}.parquet"
-    )
-    return _inside(cache_dir, name)
+    return _inside(cache_dir, f"frames-{digest[:32]}-{_name_key(path)}{_frames_suffix(location)}")
+
+
+def _frames_suffix(location: str) -> str:
+    """The end of every frame-cache name of ``location`` and this code (a glob finds them)."""
+    return f"-{_location_slug(location)}-{code_digest()[:12]}-v{CACHE_FORMAT}.parquet"
 
 
 def _write_frames(
@@ -393,8 +389,7 @@ def build_steps(
 
     # a file may be parsed while it is hashed only if no cached frame table could
     # be its own; otherwise the digest comes first (a hit skips the parse)
-    pattern = f"frames-*-{_location_slug(location)}-{code_digest()[:12]}-v{CACHE_FORMAT}.parquet"
-    speculate = cdir is None or not any(cdir.glob(pattern))
+    speculate = cdir is None or not any(cdir.glob(f"frames-*{_frames_suffix(location)}"))
     hasher = ThreadPoolExecutor(PARSE_THREADS)
     try:
         futures: list[Future[str]] = []
@@ -457,14 +452,8 @@ def build_steps(
             _fill(summary, stats, step_stats)
             if cdir is not None:
                 summary.cache = f"miss (frames cached for {hits}/{len(paths)} files)"
-            meta = provenance(
-                kind="decision-steps",
-                config=config.to_dict(),
-                inputs=summary.files,
-                location=location,
-            )
             summary.wall_time_s = time.perf_counter() - t0
-            meta["summary"] = asdict(summary)
+            meta = _steps_meta(config, location, summary)
             steps_cache = steps_cache_of(digests)
             if out is not None:
                 write_steps(steps, meta, out)
@@ -502,11 +491,16 @@ def _steps_cache_hit(
         return None
     summary.cache = f"hit ({steps_cache.name})"
     summary.wall_time_s = time.perf_counter() - t0
+    return steps, _steps_meta(config, location, summary), summary
+
+
+def _steps_meta(config: Config, location: str, summary: IngestSummary) -> dict[str, Any]:
+    """What a decision-step table records: this run's config, inputs and summary."""
     meta = provenance(
         kind="decision-steps", config=config.to_dict(), inputs=summary.files, location=location
     )
     meta["summary"] = asdict(summary)
-    return steps, meta, summary
+    return meta
 
 
 def _steps_of(
