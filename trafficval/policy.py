@@ -241,10 +241,7 @@ def load_policy(path: str | Path, *, spaces: SpacesConfig | None = None) -> Poli
     """
     stem = _stem(path)
     js, npz = stem.with_suffix(".json"), stem.with_suffix(".npz")
-    for p in (js, npz):
-        if not p.exists():
-            raise PolicyError(f"{p}: policy file not found")
-    meta = read_policy_metadata(js)
+    meta = read_policy_metadata(js)  # each file's absence is found where it is read
     level = int(meta["level"])
     try:
         pol_spaces = SpacesConfig(**meta["spaces"])

@@ -535,9 +535,6 @@ def read_truth(path: str | Path) -> pd.DataFrame:
                 f"{p}: line {i + 2}: {col} must be a non-negative integer, got {df[col].iloc[i]!r}"
             )
         df[col] = num.astype(np.int64)
-    for col in ("location", "period"):
-        if col in df.columns:
-            df[col] = df[col].astype(str)
     keys = [k for k in DRIVER_KEYS if k in df.columns]
     if df.duplicated(keys).any():
         raise ValidationError(f"{p}: a driver appears twice (keys {', '.join(keys)})")

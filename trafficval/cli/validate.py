@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Iterable, Sequence
-from pathlib import Path
 
 import pandas as pd
 
@@ -89,11 +88,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def body() -> int:
         from trafficval.artifacts import check_output_file
+        from trafficval.policy import find_policies
         from trafficval.validate import validate_files, write_results
 
         t0 = time.perf_counter()
-        pol = Path(args.policies)
-        policy_files = [*pol.glob("level-*.npz"), *pol.glob("level-*.json")] if pol.is_dir() else []
+        stems = find_policies(args.policies)
+        policy_files = [s.with_suffix(ext) for s in stems for ext in (".npz", ".json")]
         inputs = [args.steps, *policy_files, *([args.truth] if args.truth else [])]
         check_output_file(args.out, inputs=inputs, what="--out")
         config, _ = resolve_config(

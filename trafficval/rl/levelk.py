@@ -85,7 +85,6 @@ seed and settings give bit-identical policies, and level 1 does not depend on K.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import shutil
@@ -104,7 +103,6 @@ from trafficval import __version__, artifacts
 from trafficval.artifacts import provenance
 from trafficval.config import Config, ConfigError
 from trafficval.policy import (
-    FORMAT,
     RUN_ID,
     Policy,
     PolicyError,
@@ -530,14 +528,6 @@ def set_files(directory: Path) -> list[Path]:
     return files
 
 
-def clear_previous(directory: Path) -> list[Path]:
-    """Remove the files of an earlier ``trafficval train`` in ``directory`` (JSON first)."""
-    removed = sorted(set_files(directory), key=lambda p: p.suffix != ".json")
-    for p in removed:
-        p.unlink(missing_ok=True)
-    return removed
-
-
 def train_levels(
     config: Config, out_dir: str | Path, *, progress: TrainingProgress | None = None
 ) -> list[Path]:
@@ -658,12 +648,10 @@ def policy_mismatch(directory: str | Path, config: Config) -> str | None:
         js, npz = d / f"level-{k}.json", d / f"level-{k}.npz"
         if not js.is_file() or not npz.is_file():
             return f"{js.with_suffix('')}: policy missing"
-        try:
-            meta = json.loads(js.read_text(encoding="utf-8"))
-        except (OSError, ValueError, RecursionError):
-            return f"{js}: unreadable"
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            return f"{js}: not a trafficval policy"
+        try:  # the loader's own checks: size cap, UTF-8, format, a level in range
+            meta = read_policy_metadata(js)
+        except PolicyError as exc:
+            return str(exc)
         if meta.get("level") != k:
             return f"{js}: level {meta.get('level')!r}, expected {k}"
         if meta.get("config_digest") != digest:
@@ -716,7 +704,6 @@ __all__ = [
     "NeighbourCounter",
     "TrainingProgress",
     "check_training",
-    "clear_previous",
     "config_digest",
     "evaluate_policy",
     "level_seed",
