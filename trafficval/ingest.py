@@ -834,6 +834,13 @@ def _position_jumps(
     return drop, int(rest.sum())
 
 
+def _successive(
+    vid: np.ndarray, frame: np.ndarray, per_codes: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """For each pair of successive sorted rows: same vehicle and period, and the frame step."""
+    return (vid[1:] == vid[:-1]) & (per_codes[1:] == per_codes[:-1]), np.diff(frame)
+
+
 def _to_frame_table(
     df: dict[str, np.ndarray],
     label: str,
@@ -954,8 +961,7 @@ def _to_frame_table(
         per_codes = per_codes[order]
         cols = {k: v[order] for k, v in cols.items()}
     vid, frame = cols["vehicle_id"], cols["frame"]
-    same = (vid[1:] == vid[:-1]) & (per_codes[1:] == per_codes[:-1])
-    dframe = np.diff(frame)
+    same, dframe = _successive(vid, frame, per_codes)
     dup = same & (dframe == 0)
     if dup.any():
         i = int(np.flatnonzero(dup)[0])
@@ -973,8 +979,7 @@ def _to_frame_table(
         per_codes = per_codes[keep_rows]
         cols = {k: v[keep_rows] for k, v in cols.items()}
         vid, frame = cols["vehicle_id"], cols["frame"]
-        same = (vid[1:] == vid[:-1]) & (per_codes[1:] == per_codes[:-1])
-        dframe = np.diff(frame)
+        same, dframe = _successive(vid, frame, per_codes)
     stats.frame_gaps = int((same & (dframe > 1)).sum())
     out = pd.DataFrame(
         {
