@@ -129,13 +129,22 @@ def test_a_full_disk_is_one_line_and_leaves_no_temporary_file(
 
 
 # ------------------------------------------------------------------ cache integrity
-def test_a_flipped_byte_in_a_cached_step_table_is_a_miss_not_a_hit(
-    scenes: Path, tmp_path: Path
-) -> None:
+@pytest.fixture
+def cached(scenes: Path, tmp_path: Path) -> tuple[Path, pd.DataFrame]:
+    """A cache filled by one ingest of the scenes, and their steps made without a cache.
+
+    (``build_steps`` returns only when its background cache writes are done.)
+    """
     cache = tmp_path / "cache"
     fresh, _, _ = build_steps([scenes], CONFIG, use_cache=False)
     build_steps([scenes], CONFIG, cache_dir=cache, use_cache=True)
-    time.sleep(0.2)  # the cache entries are written in the background
+    return cache, fresh
+
+
+def test_a_flipped_byte_in_a_cached_step_table_is_a_miss_not_a_hit(
+    scenes: Path, cached: tuple[Path, pd.DataFrame]
+) -> None:
+    cache, fresh = cached
     (entry,) = cache.glob("steps-*.parquet")
     data = bytearray(entry.read_bytes())
     data[len(data) // 3] ^= 0x40
@@ -147,12 +156,9 @@ def test_a_flipped_byte_in_a_cached_step_table_is_a_miss_not_a_hit(
 
 
 def test_a_truncated_frame_cache_entry_is_recomputed_with_a_warning(
-    scenes: Path, tmp_path: Path
+    scenes: Path, cached: tuple[Path, pd.DataFrame]
 ) -> None:
-    cache = tmp_path / "cache"
-    fresh, _, _ = build_steps([scenes], CONFIG, use_cache=False)
-    build_steps([scenes], CONFIG, cache_dir=cache, use_cache=True)
-    time.sleep(0.2)
+    cache, fresh = cached
     for p in cache.glob("steps-*"):
         p.unlink()  # force the frame cache to be read
     (entry,) = cache.glob("frames-*.parquet")
@@ -178,7 +184,6 @@ def test_cache_names_never_leave_the_cache_folder(scenes: Path, tmp_path: Path) 
     memo = {f"{st.st_dev}:{st.st_ino}": {"stat": sig, "blake2b": "../../../escape"}}
     (cache / "digests.json").write_text(json.dumps(memo))
     build_steps([scenes], CONFIG, cache_dir=cache, use_cache=True)
-    time.sleep(0.2)
     assert not list(tmp_path.glob("escape*")) and not list(tmp_path.parent.glob("escape*"))
     assert all(p.parent == cache for p in cache.rglob("*"))
 
@@ -192,11 +197,9 @@ def test_a_cache_hit_keeps_each_files_period_and_records_this_runs_provenance(
     shutil.copy(scenes, a)
     shutil.copy(scenes, b)  # the same bytes under another period's name
     sa, _, _ = build_steps([a], CONFIG, cache_dir=cache, use_cache=True)
-    time.sleep(0.2)
     sb, meta_b, _ = build_steps([b], CONFIG, cache_dir=cache, use_cache=True)
     assert set(sa.period) == {"0750am-0805am"} and set(sb.period) == {"0805am-0820am"}
     other = Config(validate=type(CONFIG.validate)(alpha=0.01))  # not part of the cache key
-    time.sleep(0.2)
     again, meta, summary = build_steps([b], other, cache_dir=cache, use_cache=True)
     assert summary.cache.startswith("hit")
     assert meta["config"]["validate"]["alpha"] == 0.01
@@ -340,7 +343,7 @@ def test_a_truth_file_with_bad_ids_or_levels_is_one_line(
 def test_a_closed_pipe_ends_quietly() -> None:
     proc = subprocess.Popen(
         [sys.executable, "-c", "import sys, time; from trafficval.cli import main; "
-         "time.sleep(1.0); sys.exit(main(['config', '--show'] * 1))"],
+         "time.sleep(1.0); sys.exit(main(['config', '--show']))"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE,
     )  # fmt: skip
     assert proc.stdout is not None and proc.stderr is not None
