@@ -381,3 +381,19 @@ def test_warnings_are_one_line_on_the_command_line(
     monkeypatch.setattr(cfg, "render", noisy)
     assert main(["config"]) == 0
     assert capsys.readouterr().err.strip() == "trafficval: warning: something odd"
+
+
+def test_the_report_shows_what_the_ingest_read_kept_and_left_out(
+    steps_and_policies: Path, tmp_path: Path
+) -> None:
+    d, out = steps_and_policies, tmp_path / "r"
+    assert main(["report", "--results", str(d / "results.parquet"), "--steps",
+                 str(d / "steps.parquet"), "--out", str(out), "--quiet"]) == 0  # fmt: skip
+    table = dict(pd.read_csv(out / "ingest.csv").itertuples(index=False, name=None))
+    # the real scenes (tests/data/README.md): 46,233 rows, 681 tracks, nothing implausible
+    assert table["rows read"] == 46_233 and table["vehicles"] == 681
+    assert table["decision steps"] == 3_613 and table["drivers"] == 586
+    assert table["steps excluded: partial first step of a track"] == 681
+    assert table["steps excluded: on or into a lane that is not modelled"] == 129
+    assert table["rows excluded: short position excursions (tracking glitches)"] == 0
+    assert "What the ingest read, kept and left out" in (out / "index.html").read_text()

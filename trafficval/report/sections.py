@@ -231,6 +231,16 @@ _INGEST_ROWS = {
 }
 
 
+_EXCLUDED = {
+    "rows_position_jump": "rows excluded: short position excursions (tracking glitches)",
+    "partial_first": "steps excluded: partial first step of a track",
+    "partial_last": "steps excluded: partial last step of a track",
+    "missing_frames": "steps excluded: frames missing within the step",
+    "off_mainline": "steps excluded: on or into a lane that is not modelled",
+}
+"""Reader's labels of the ingest's exclusion reasons (rows of the file, or decision steps)."""
+
+
 def _ingest_table(steps_meta: dict[str, object]) -> pd.DataFrame:
     """The ingest summary (counts, and every exclusion by reason) from the steps' metadata."""
     summary = steps_meta.get("summary")
@@ -239,7 +249,9 @@ def _ingest_table(steps_meta: dict[str, object]) -> pd.DataFrame:
     rows = [(label, summary[k]) for k, label in _INGEST_ROWS.items() if k in summary]
     excluded = summary.get("excluded")
     if isinstance(excluded, dict):
-        rows += [(f"excluded: {k.replace('_', ' ')}", v) for k, v in excluded.items()]
+        rows += [
+            (_EXCLUDED.get(k, f"excluded: {k.replace('_', ' ')}"), v) for k, v in excluded.items()
+        ]
     return pd.DataFrame(rows, columns=["what", "count"])
 
 
