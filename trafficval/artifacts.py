@@ -14,6 +14,7 @@ import hashlib
 import json
 import os
 import platform
+import re
 import stat
 import tempfile
 from collections.abc import Iterable, Iterator, Mapping
@@ -127,6 +128,18 @@ _UMASK = _read_umask()  # read once: os.umask is process-wide, not safe to toggl
 def write_text_atomic(path: str | Path, text: str) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
+
+
+_HEX256 = re.compile(r"[0-9a-f]{64}")
+
+
+def is_hex256(text: str) -> bool:
+    """Whether ``text`` is a 256-bit digest in lower-case hex, as this module writes them.
+
+    Digests read back from files (checksum lists, manifests, memos) go into file
+    names and comparisons: anything else there is damage or forgery.
+    """
+    return _HEX256.fullmatch(text) is not None
 
 
 def file_sha256(path: str | Path) -> str:

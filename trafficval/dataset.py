@@ -56,6 +56,7 @@ from trafficval.artifacts import (
     check_output_file,
     code_digest,
     file_blake2b,
+    is_hex256,
     provenance,
     read_parquet,
     write_parquet,
@@ -78,7 +79,6 @@ dictionaries for the numeric columns, no statistics): about half the CPU of lz4 
 dictionaries, which matters because the write runs beside the step computation."""
 
 
-_HEX64 = re.compile(r"[0-9a-f]{64}")
 _SLUG = re.compile(r"[a-z0-9][a-z0-9._-]{0,63}")
 _warned: set[str] = set()
 
@@ -132,7 +132,7 @@ def verified(entry: Path) -> bool:
     problem = None
     try:
         recorded = _sidecar(entry).read_text(encoding="ascii").split()
-        if len(recorded) != 2 or not _HEX64.fullmatch(recorded[0]):
+        if len(recorded) != 2 or not is_hex256(recorded[0]):
             problem = "its checksum file is damaged"
         elif entry.stat().st_size != int(recorded[1]):
             problem = "its size differs from the recorded one (truncated or replaced)"
@@ -228,7 +228,7 @@ class DigestMemo:
         if isinstance(entry, dict) and entry.get("stat") == sig:
             digest = entry.get("blake2b")
             # only a well-formed digest: it becomes part of cache file names
-            return digest if isinstance(digest, str) and _HEX64.fullmatch(digest) else None
+            return digest if isinstance(digest, str) and is_hex256(digest) else None
         return None
 
     def hash(self, path: str | Path) -> str:
@@ -262,7 +262,7 @@ def _name_key(path: str | Path) -> str:
 
 def _frames_cache_path(cache_dir: Path, digest: str, location: str, path: str | Path) -> Path:
     """The frame-cache entry of a file: its content, its name, the location, the code."""
-    if not _HEX64.fullmatch(digest):
+    if not is_hex256(digest):
         raise ValueError(f"not a BLAKE2b-256 hex digest: {digest!r}")
     return _inside(cache_dir, f"frames-{digest[:32]}-{_name_key(path)}{_frames_suffix(location)}")
 

@@ -81,7 +81,7 @@ import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
 from trafficval import __version__
-from trafficval.artifacts import file_sha256, write_text_atomic
+from trafficval.artifacts import file_sha256, is_hex256, write_text_atomic
 from trafficval.ingest import CSV_COLUMNS, FRAME_MS, STUDY_WINDOWS, _window_label
 
 DATASET_ID = "8ect-6jqj"
@@ -503,7 +503,7 @@ def _read_manifest(path: Path) -> dict[str, Any] | None:
             name, n, sha = str(entry["file"]), int(entry["rows"]), str(entry["sha256"])
             if name != period_file_name(str(period)) or Path(name).name != name:
                 raise ValueError(f"file {name!r} for period {period!r}")
-            if n < 0 or len(sha) != 64 or not all(c in "0123456789abcdef" for c in sha):
+            if n < 0 or not is_hex256(sha):
                 raise ValueError(f"bad entry for period {period!r}")
             rows += n
     except (ValueError, KeyError, TypeError, AttributeError):

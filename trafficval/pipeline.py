@@ -156,8 +156,8 @@ def _read_manifest(cached: Path) -> dict[str, str] | None:
     sums: dict[str, str] = {}
     for line in lines:
         digest, _, name = line.partition("  ")
-        ok = len(digest) == 64 and all(c in "0123456789abcdef" for c in digest)
-        if not ok or not name or name != Path(name).name or name.startswith("."):
+        plain_name = bool(name) and name == Path(name).name and not name.startswith(".")
+        if not artifacts.is_hex256(digest) or not plain_name:
             _cache_warning(f"{manifest}: malformed line {line[:80]!r}")
             return None
         sums[name] = digest
