@@ -77,7 +77,8 @@ def bench_core(n_envs: int, seconds: float) -> Row:
     """The batched core, every vehicle driven by a tabular policy look-up."""
     from trafficval.config import SpacesConfig
     from trafficval.policy import Policy
-    from trafficval.sim.core import BatchedSim, PolicyDriver
+    from trafficval.sim.core import BatchedSim
+    from trafficval.sim.drivers import PolicyDriver
     from trafficval.sim.level0 import level0_probs
 
     spaces = SpacesConfig()

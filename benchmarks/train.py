@@ -14,10 +14,11 @@ Prints one table:
   the first and last tenth of the episodes;
 * the wall time of ``train_levels`` with these settings (target <= 600 s);
 * a breakdown of one global step of level 1 (steps 301-600 of an untrained
-  learner): a per-step Python loop through the public API (simulator step, learner
-  act + observe, nothing else), which shows where the time goes, and then the
-  trainer's own loop (:func:`trafficval.rl.episode.run_episode`: the same steps
-  with the training diagnostics, an episode per compiled call).
+  learner): the per-step Python loop through the public API that defines an episode
+  (:func:`trafficval.rl.episode.per_step_episode`: simulator step, learner act +
+  observe, diagnostics), which shows where the time goes, and then the trainer's own
+  loop (:func:`trafficval.rl.episode.run_episode`: the same steps, an episode per
+  compiled call).
 
 Targets: >= 100,000 learner decision-steps/s, <= 10 min for all three levels.
 """
@@ -34,10 +35,11 @@ import numpy as np
 
 from trafficval.config import Config, load_config
 from trafficval.rl.diagnostics import EpisodeStats, NeighbourCounter, TopStateTracker
-from trafficval.rl.episode import EpisodeCounts, run_episode
+from trafficval.rl.episode import EpisodeCounts, per_step_episode, run_episode
 from trafficval.rl.jaakkola import JaakkolaLearner
-from trafficval.rl.levelk import NEIGHBOUR_EVERY, LevelResult, spread_learners, train_levels
-from trafficval.sim.core import EXTERNAL, BatchedSim
+from trafficval.rl.levelk import NEIGHBOUR_EVERY, LevelResult, train_levels
+from trafficval.sim.core import BatchedSim
+from trafficval.sim.drivers import EXTERNAL
 from trafficval.spaces import N_ACTIONS, StateSpace
 
 TARGET_STEPS_S = 100_000
@@ -63,47 +65,42 @@ class Recorder:
 
 
 def breakdown(config: Config, steps: int = 300) -> dict[str, float]:
-    """Milliseconds per global step of level-1 training, by part (same loop as the trainer)."""
+    """Milliseconds per global step of level-1 training, by part.
+
+    The per-step loop is the trainer's definition (:func:`trafficval.rl.episode.per_step_episode`,
+    the one ``tests/test_episode.py`` checks the compiled episode against), timed by
+    part; the compiled episode is the trainer's own loop.
+    """
     tr = config.train
     B, L, N = tr.n_envs, tr.learners_per_env, config.sim.n_vehicles
     asg = np.zeros((B, N), dtype=np.int64)
     asg[:, :L] = EXTERNAL
-    sim = BatchedSim(B, assignment=asg, seed=1, sim=config.sim, spaces=config.spaces)
-    spread_learners(sim, L)
+    sim = BatchedSim.from_config(config, B, assignment=asg, seed=1)
+    sim.spread_columns(L)
     learner = JaakkolaLearner(StateSpace(config.spaces).size, N_ACTIONS, B * L, config.learner)
     rng = np.random.default_rng(0)
-    t_sim = t_learn = 0.0
-    t0 = 0.0
-    for i in range(2 * steps):  # the first half warms up (first touches of the tables)
-        if i == steps:
-            t_sim = t_learn = 0.0
-            t0 = time.perf_counter()
-        s = sim.observation.states[:, :L].reshape(-1)
-        ta = time.perf_counter()
-        a = learner.act(s, rng)
-        tb = time.perf_counter()
-        res = sim.step(external=a.reshape(B, L))
-        tc = time.perf_counter()
-        learner.observe(s, a, res.reward[:, :L].reshape(-1))
-        td = time.perf_counter()
-        t_sim += tc - tb
-        t_learn += (tb - ta) + (td - tc)
+
+    def kw() -> dict[str, Any]:
+        return {
+            "tracker": TopStateTracker(learner.n_states),
+            "neighbours": NeighbourCounter(sim, L),
+            "neighbour_every": NEIGHBOUR_EVERY,
+            "counts": EpisodeCounts(),
+        }
+
+    per_step_episode(sim, learner, rng, steps, **kw())  # warm-up (first touches of the tables)
+    clock: dict[str, float] = {}
+    t0 = time.perf_counter()
+    per_step_episode(sim, learner, rng, steps, **kw(), clock=clock)
     total = time.perf_counter() - t0
-    # the trainer's own loop: the same steps, an episode per compiled call
-    counts = EpisodeCounts()
-    kw: dict[str, Any] = {
-        "tracker": TopStateTracker(learner.n_states),
-        "neighbours": NeighbourCounter(sim, L),
-        "neighbour_every": NEIGHBOUR_EVERY,
-        "counts": counts,
-    }
-    run_episode(sim, learner, rng, steps, **kw)  # warm-up (and compilation)
+    run_episode(sim, learner, rng, steps, **kw())  # warm-up (and compilation)
     t1 = time.perf_counter()
-    run_episode(sim, learner, rng, steps, **kw)
+    run_episode(sim, learner, rng, steps, **kw())
     fused = time.perf_counter() - t1
     return {
-        "sim.step": 1e3 * t_sim / steps,
-        "learner act + observe": 1e3 * t_learn / steps,
+        "sim.step": 1e3 * clock["step"] / steps,
+        "learner act + observe": 1e3 * (clock["act"] + clock["observe"]) / steps,
+        "diagnostics": 1e3 * clock["diagnostics"] / steps,
         "total": 1e3 * total / steps,
         "compiled episode (the trainer's loop)": 1e3 * fused / steps,
     }

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from ngsim_builders import Track, raw_table, write_whitespace
+from support.ngsim import Track, raw_table, write_whitespace
 
 from trafficval import __version__
 from trafficval.artifacts import read_parquet

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from conftest_helpers_validate import write_step_file
+from support.validation import write_step_file
 
 from trafficval.cli import main
 from trafficval.config import ValidateConfig
@@ -92,10 +92,10 @@ def test_settings_file_and_mixture_flag(tmp_path: Path) -> None:
         (["--levels", "0"], "train.levels must be > 0"),
         (["--set", "learner.epsilon=1.5"], "learner.epsilon must be in [0, 1], got 1.5"),
         (["--set", "train.average_fraction=2"], "train.average_fraction must be in [0, 1]"),
-        (["--vehicles", "5000"], "sim.n_vehicles = 5000 does not fit on 5 lanes"),
+        (["--vehicles", "5000"], "sim.n_vehicles = 5000 does not fit on spaces.n_lanes = 5 lanes"),
         (["--learners", "30"], "train.learners_per_env = 30 must be < sim.n_vehicles = 30"),
         (["--set", "train.episodes=many"], "train.episodes: expected an integer"),
-        (["--set", "sim.n_lanes=3"], "sim.n_lanes = 3 but spaces.n_lanes = 5"),
+        (["--set", "sim.n_lanes=3"], "command line: sim.n_lanes is now spaces.n_lanes"),
         (["--config", "missing.toml"], "missing.toml: settings file not found"),
     ],
 )

@@ -59,7 +59,8 @@ def test_layers_and_origins(tmp_path: Path) -> None:
         ("[spaces]\nclose_m = 30.0\n", "need close_m <= far_m <= sight_m"),
         ("[reward]\nw_speed = -1.0\n", "reward.w_speed must be >= 0"),
         ("[learner]\nepsilon = 1.5\n", "learner.epsilon must be in [0, 1]"),
-        ("[sim]\nn_vehicles = 400\n", "does not fit on 5 lanes"),
+        ("[sim]\nn_vehicles = 400\n", "does not fit on spaces.n_lanes = 5 lanes"),
+        ("[sim]\nn_lanes = 4\n", "sim.n_lanes is now spaces.n_lanes"),
         ("[validate]\nmethod = 'monte-carlo'\n", "validate.method must be"),
         ("this is not toml", "not valid TOML"),
     ],
@@ -77,6 +78,9 @@ def test_bad_override() -> None:
         load_config(overrides=["alpha=0.1"])
     config, _ = load_config(overrides=["learner.gamma_tau_steps=inf"])
     assert config.learner.gamma_tau_steps == float("inf")
+    with pytest.raises(ConfigError) as err:
+        load_config(overrides=["learner.gamma0=2"])
+    assert str(err.value) == "command line: learner.gamma0 must be in (0, 1), got 2.0"
 
 
 def test_a_trafficval_toml_in_the_working_directory_is_picked_up(

@@ -1,6 +1,6 @@
 """``trafficval download us101`` against a local SODA stand-in (never the real site).
 
-Every test talks to :class:`fixtures_download.FakeSoda` on 127.0.0.1, or to a
+Every test talks to :class:`support.soda_server.FakeSoda` on 127.0.0.1, or to a
 closed port, with short back-offs and time-outs so that no request loop can run long.
 """
 
@@ -17,7 +17,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from fixtures_download import (
+from support.soda_server import (
     FIELDS,
     ORIGINS_MS,
     FakeSoda,

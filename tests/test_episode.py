@@ -10,11 +10,11 @@ import pytest
 from trafficval.config import Config, load_config
 from trafficval.policy import Policy
 from trafficval.rl.diagnostics import NeighbourCounter, TopStateTracker
-from trafficval.rl.episode import EpisodeCounts, run_episode
+from trafficval.rl.episode import EpisodeCounts, per_step_episode, run_episode
 from trafficval.rl.jaakkola import JaakkolaLearner
-from trafficval.rl.kernels import add_learner_terms
-from trafficval.rl.levelk import NEIGHBOUR_EVERY, spread_learners
-from trafficval.sim.core import EXTERNAL, BatchedSim, PolicyDriver
+from trafficval.rl.levelk import NEIGHBOUR_EVERY
+from trafficval.sim.core import BatchedSim
+from trafficval.sim.drivers import EXTERNAL, PolicyDriver
 from trafficval.sim.level0 import Level0Driver
 from trafficval.spaces import N_ACTIONS, StateSpace, legal_actions
 
@@ -35,9 +35,8 @@ def _setup(config: Config) -> dict[str, Any]:
     asg = np.random.default_rng(4).integers(0, 2, (B, N))
     asg[:, :L] = EXTERNAL
     drivers = [Level0Driver(config.spaces), PolicyDriver(policy)]
-    sim = BatchedSim(B, drivers=drivers, assignment=asg, seed=5, sim=config.sim,
-                     spaces=config.spaces, reward=config.reward)  # fmt: skip
-    spread_learners(sim, L)
+    sim = BatchedSim.from_config(config, B, drivers=drivers, assignment=asg, seed=5)
+    sim.spread_columns(L)
     learner = JaakkolaLearner(S, N_ACTIONS, B * L, config.learner,
                               legal=legal_actions(config.spaces))  # fmt: skip
     return {
@@ -51,20 +50,11 @@ def _setup(config: Config) -> dict[str, Any]:
 
 
 def _per_step(run: dict[str, Any], n_steps: int) -> EpisodeCounts:
-    """The training loop as train_level ran it, one Python iteration per global step."""
-    sim, learner, counts = run["sim"], run["learner"], EpisodeCounts()
-    for t in range(n_steps):
-        s = sim.observation.states[:, :L].reshape(-1)
-        a = learner.act(s, run["rng"])
-        res = sim.step(external=a.reshape(B, L))
-        learner.observe(s, a, res.reward[:, :L].reshape(-1))
-        us, cnt, h = learner.last_visited
-        run["tracker"].record(us, cnt, learner.visits, h)
-        tm = res.terms
-        add_learner_terms(tm.total, tm.collision, tm.speed, tm.distance, tm.effort, L, counts.sums)
-        if t % NEIGHBOUR_EVERY == 0:
-            counts.neighbours += run["neighbours"].count(sim)
-        run["others"] += np.bincount(res.states[:, L:].ravel(), minlength=run["others"].size)
+    """The training loop one Python iteration per global step (the definition)."""
+    counts = EpisodeCounts()
+    per_step_episode(run["sim"], run["learner"], run["rng"], n_steps, tracker=run["tracker"],
+                     neighbours=run["neighbours"], neighbour_every=NEIGHBOUR_EVERY,
+                     counts=counts, others=run["others"])  # fmt: skip
     return counts
 
 
@@ -83,7 +73,7 @@ def test_compiled_episodes_are_the_per_step_loop_to_the_bit() -> None:
         if episode:
             for run in (ref, fast):
                 run["sim"].reset()
-                spread_learners(run["sim"], L)
+                run["sim"].spread_columns(L)
                 run["learner"].start_averaging()
         c_ref, c_fast = _per_step(ref, STEPS), _compiled(fast, STEPS)
         np.testing.assert_array_equal(c_fast.sums, c_ref.sums)
@@ -95,7 +85,7 @@ def test_compiled_episodes_are_the_per_step_loop_to_the_bit() -> None:
     assert sf.t == sr.t == STEPS
     for name in ("y", "v", "lane"):
         np.testing.assert_array_equal(getattr(sf, name), getattr(sr, name))
-    for name in ("states", "index", "distance", "motion", "gap_m", "closing_mps"):
+    for name in ("states", "neighbour", "distance", "motion", "gap_m", "closing_mps"):
         np.testing.assert_array_equal(getattr(sf.observation, name), getattr(sr.observation, name))
     # the streams are where the per-step path left them
     assert sf.generators[1].random() == sr.generators[1].random()
@@ -126,7 +116,7 @@ def test_episode_needs_one_trace_per_learner() -> None:
         run_episode(run["sim"], wrong, run["rng"], 3, tracker=run["tracker"],
                     neighbours=run["neighbours"], neighbour_every=5,
                     counts=EpisodeCounts())  # fmt: skip
-    plain = BatchedSim(B, seed=1, sim=config.sim, spaces=config.spaces)  # no learners
+    plain = BatchedSim.from_config(config, B, seed=1)  # no learners
     with pytest.raises(ValueError, match="same number"):
         run_episode(plain, run["learner"], run["rng"], 3, tracker=run["tracker"],
                     neighbours=run["neighbours"], neighbour_every=5,

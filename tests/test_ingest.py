@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from ngsim_builders import Track, raw_table, write_dot_csv, write_whitespace
+from support.ngsim import Track, raw_table, write_dot_csv, write_whitespace
 
 from trafficval.config import FEET_TO_M, load_config
 from trafficval.dataset import build_steps, read_steps

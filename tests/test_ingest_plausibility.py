@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from ngsim_builders import Track, raw_table, write_whitespace
+from support.ngsim import Track, raw_table, write_whitespace
 
 from trafficval.config import FEET_TO_M
 from trafficval.ingest import WHITESPACE_COLUMNS, IngestError, ReadStats, read_source

@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from trafficval.rl import JaakkolaConfig, JaakkolaLearner
+from trafficval.config import ConfigError, LearnerConfig
+from trafficval.rl.jaakkola import JaakkolaLearner
 
 
 class DenseJaakkola:
@@ -33,7 +34,7 @@ class DenseJaakkola:
         n_states: int,
         n_actions: int,
         n_traces: int,
-        config: JaakkolaConfig,
+        config: LearnerConfig,
         legal: NDArray[np.bool_] | None = None,
     ) -> None:
         S, A, B = n_states, n_actions, n_traces
@@ -120,7 +121,7 @@ CASES = [
 @pytest.mark.parametrize("case", CASES)
 def test_lazy_equals_dense_given_sequences(case: tuple[Any, ...]) -> None:
     S, A, B, n, g0, tau, eps, theta, checkpoints = case
-    cfg = JaakkolaConfig(gamma0=g0, gamma_tau_steps=tau, epsilon=eps)
+    cfg = LearnerConfig(gamma0=g0, gamma_tau_steps=tau, epsilon=eps)
     lazy = JaakkolaLearner(S, A, B, cfg, rebase_threshold=theta)
     dense = DenseJaakkola(S, A, B, cfg)
     rng = np.random.default_rng(S * 1000 + A * 100 + B * 10 + n)
@@ -143,7 +144,7 @@ def test_lazy_equals_dense_given_sequences(case: tuple[Any, ...]) -> None:
 )
 def test_lazy_equals_dense_own_policy(S: int, A: int, B: int, theta: float) -> None:
     """Actions drawn from the learner's own (evolving) policy; rewards favour some pairs."""
-    cfg = JaakkolaConfig(gamma0=0.85, gamma_tau_steps=300.0, epsilon=0.05)
+    cfg = LearnerConfig(gamma0=0.85, gamma_tau_steps=300.0, epsilon=0.05)
     lazy = JaakkolaLearner(S, A, B, cfg, rebase_threshold=theta)
     dense = DenseJaakkola(S, A, B, cfg)
     rng = np.random.default_rng(7 + S + B)
@@ -162,7 +163,7 @@ def test_lazy_equals_dense_own_policy(S: int, A: int, B: int, theta: float) -> N
 
 def test_lazy_equals_dense_stale_state_across_underflow() -> None:
     """A state untouched while G underflows many times over, then visited again."""
-    cfg = JaakkolaConfig(gamma0=0.5, gamma_tau_steps=math.inf, epsilon=0.1)
+    cfg = LearnerConfig(gamma0=0.5, gamma_tau_steps=math.inf, epsilon=0.1)
     lazy = JaakkolaLearner(4, 2, 2, cfg, rebase_threshold=0.5)
     dense = DenseJaakkola(4, 2, 2, cfg)
     rng = np.random.default_rng(3)
@@ -180,7 +181,7 @@ def test_lazy_equals_dense_stale_state_across_underflow() -> None:
 
 def test_lazy_equals_dense_large_rewards() -> None:
     """Traffic-like reward scale (collision weight 1000) and γ near 1: relative agreement."""
-    cfg = JaakkolaConfig(gamma0=0.99, gamma_tau_steps=1e3, epsilon=0.02)
+    cfg = LearnerConfig(gamma0=0.99, gamma_tau_steps=1e3, epsilon=0.02)
     S, A, B = 5, 3, 4
     lazy = JaakkolaLearner(S, A, B, cfg)
     dense = DenseJaakkola(S, A, B, cfg)
@@ -198,7 +199,7 @@ def test_lazy_equals_dense_large_rewards() -> None:
 
 def test_first_steps_by_hand() -> None:
     """B = 1, γ = 0.5 constant: the design's equations worked out on paper."""
-    cfg = JaakkolaConfig(gamma0=0.5, gamma_tau_steps=math.inf, epsilon=0.5)
+    cfg = LearnerConfig(gamma0=0.5, gamma_tau_steps=math.inf, epsilon=0.5)
     lz = JaakkolaLearner(2, 2, 1, cfg)
     lz.observe(np.array([0]), np.array([0]), np.array([1.0]))
     # R = 1, δ = 0: only the visited traces become 1, K = 1; greedy ties (Q all 0)
@@ -245,7 +246,7 @@ def test_pomdp_aliased_states_stochastic_optimum() -> None:
     quarter stayed in [0.10, 0.42] at all times; the tolerances below are ~2x those spreads.
     """
     B, n = 16, 8000
-    cfg = JaakkolaConfig(gamma0=0.9, gamma_tau_steps=1000.0, epsilon=0.002)
+    cfg = LearnerConfig(gamma0=0.9, gamma_tau_steps=1000.0, epsilon=0.002)
     learner = JaakkolaLearner(1, 2, B, cfg)
     rng = np.random.default_rng(2024)
     hidden = rng.integers(0, 2, size=B)  # 0 = h1, 1 = h2
@@ -290,12 +291,12 @@ def test_pomdp_aliased_states_stochastic_optimum() -> None:
     ],
 )
 def test_config_validation(kwargs: dict[str, Any], message: str) -> None:
-    with pytest.raises(ValueError, match=re.escape(message)):
-        JaakkolaConfig(**kwargs)
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        LearnerConfig(**kwargs)
 
 
 def test_config_defaults_and_schedule() -> None:
-    cfg = JaakkolaConfig()
+    cfg = LearnerConfig()
     assert (cfg.gamma0, cfg.gamma_tau_steps, cfg.epsilon, cfg.tie_tolerance) == (
         0.9,
         10_000.0,
@@ -306,9 +307,10 @@ def test_config_defaults_and_schedule() -> None:
     g = [cfg.gamma(t) for t in (1, 10**4, 10**5, 10**6, 10**9)]
     assert bool(np.all(np.diff(g) > 0))
     assert 0.998 < cfg.gamma(10**6) < 0.9995
-    assert JaakkolaConfig(gamma_tau_steps=math.inf).gamma(10**6) == 0.9
-    JaakkolaConfig(epsilon=0.0)
-    JaakkolaConfig(epsilon=1, gamma0=0.5)  # ints accepted
+    assert LearnerConfig(gamma_tau_steps=math.inf).gamma(10**6) == 0.9
+    LearnerConfig(epsilon=0.0)
+    LearnerConfig(epsilon=1, gamma0=0.5)  # ints accepted
+    LearnerConfig(epsilon=np.float32(0.5), gamma0=np.float64(0.5))  # numpy scalars too
 
 
 def test_learner_argument_validation() -> None:
@@ -338,7 +340,7 @@ def test_learner_argument_validation() -> None:
 # ------------------------------------------------------------------------------- acting
 def test_act_samples_from_policy() -> None:
     """Chi-square check of act() against π at a non-uniform, learned policy (A = 3, df = 2)."""
-    cfg = JaakkolaConfig(gamma0=0.5, gamma_tau_steps=math.inf, epsilon=0.3)
+    cfg = LearnerConfig(gamma0=0.5, gamma_tau_steps=math.inf, epsilon=0.3)
     lz = JaakkolaLearner(2, 3, 1, cfg)
     for a, r in [(0, 1.0), (1, 0.0), (2, -1.0), (0, 2.0), (1, 0.5)]:
         lz.observe(np.array([0]), np.array([a]), np.array([r]))
@@ -358,7 +360,7 @@ def test_act_samples_from_policy() -> None:
         assert chi2 < 2 * math.log(1000), (st, counts, m * probs)
     # reproducible with the same seed; never draws zero-probability actions
     np.testing.assert_array_equal(acts, lz.act(states, np.random.default_rng(12345)))
-    greedy = JaakkolaLearner(1, 4, 1, JaakkolaConfig(epsilon=1.0))
+    greedy = JaakkolaLearner(1, 4, 1, LearnerConfig(epsilon=1.0))
     greedy.observe(np.array([0]), np.array([2]), np.array([1.0]))
     greedy.observe(np.array([0]), np.array([2]), np.array([3.0]))
     assert greedy.policy[0].tolist() == [0.0, 0.0, 1.0, 0.0]
@@ -368,7 +370,7 @@ def test_act_samples_from_policy() -> None:
 
 
 def test_policy_entropy_and_readonly_views() -> None:
-    lz = JaakkolaLearner(4, 3, 2, JaakkolaConfig(epsilon=1.0))
+    lz = JaakkolaLearner(4, 3, 2, LearnerConfig(epsilon=1.0))
     assert lz.policy_entropy() == pytest.approx(math.log(3))
     lz.observe(np.array([1, 1]), np.array([0, 0]), np.array([2.0, 2.0]))
     lz.observe(np.array([1, 2]), np.array([0, 1]), np.array([4.0, 0.0]))
@@ -390,7 +392,7 @@ def test_a_legal_mask_keeps_illegal_actions_at_zero_and_matches_the_dense_update
     S, A, B = 6, 4, 3
     legal = rng.random((S, A)) < 0.7
     legal[np.arange(S), rng.integers(0, A, S)] = True  # at least one legal action per state
-    cfg = JaakkolaConfig(gamma0=0.8, gamma_tau_steps=50.0, epsilon=0.1)
+    cfg = LearnerConfig(gamma0=0.8, gamma_tau_steps=50.0, epsilon=0.1)
     lazy = JaakkolaLearner(S, A, B, cfg, legal=legal)
     dense = DenseJaakkola(S, A, B, cfg, legal=legal)
     np.testing.assert_allclose(lazy.policy, dense.pi)

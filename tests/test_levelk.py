@@ -23,7 +23,8 @@ from trafficval.rl.diagnostics import (
     find_diagnostics,
     read_diagnostics,
 )
-from trafficval.sim.core import EXTERNAL, BatchedSim, PolicyDriver
+from trafficval.sim.core import BatchedSim
+from trafficval.sim.drivers import EXTERNAL, PolicyDriver
 from trafficval.sim.level0 import Level0Driver
 from trafficval.spaces import N_ACTIONS, StateSpace
 
@@ -303,21 +304,6 @@ def test_settings_that_do_not_fit_together(
 ) -> None:
     with pytest.raises(ConfigError, match=message):
         lk.check_training(tiny(**train))
-
-
-def test_spread_learners_covers_every_lane() -> None:
-    config = load_config()[0]  # 125 vehicles on 5 lanes, 8 learners
-    sim = BatchedSim(4, seed=3, sim=config.sim)
-    before = sorted(zip(sim.y[0], sim.lane[0], strict=True))
-    lk.spread_learners(sim, 8)
-    assert sorted(zip(sim.y[0], sim.lane[0], strict=True)) == before  # a permutation
-    for b in range(4):
-        lanes = sim.lane[b, :8]
-        assert set(lanes.tolist()) == {1, 2, 3, 4, 5}
-        for ln in set(lanes.tolist()):  # learners in one lane are far apart
-            y = np.sort(sim.y[b, :8][lanes == ln])
-            gaps = np.diff(np.concatenate([y, y[:1] + config.sim.road_length_m]))
-            assert len(y) == 1 or gaps.min() > 60.0
 
 
 def test_learning_beats_the_uniform_policy_against_level0() -> None:

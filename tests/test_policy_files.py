@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest_helpers_validate import make_steps, steps_metadata
+from support.validation import make_steps, steps_metadata
 
 import trafficval.artifacts as artifacts
 import trafficval.pipeline as pipeline

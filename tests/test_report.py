@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from conftest_helpers_validate import SPACES, make_policy, onehot, write_policies, write_step_file
 from PIL import Image
+from support.validation import SPACES, make_policy, onehot, write_policies, write_step_file
 
 from trafficval.cli.report import main as report_main
 from trafficval.cli.validate import main as validate_main

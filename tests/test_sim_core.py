@@ -7,19 +7,11 @@ import itertools
 import numpy as np
 import pytest
 
-from trafficval.config import RewardConfig, SimConfig, SpacesConfig
+from trafficval.config import RewardConfig, SimConfig, SpacesConfig, load_config
 from trafficval.policy import Policy, load_policy, save_policy, uniform_policy
 from trafficval.scene import find_neighbours
-from trafficval.sim.core import (
-    EXTERNAL,
-    BatchedGenerator,
-    BatchedSim,
-    PolicyDriver,
-    advance,
-    assign,
-    mixture_assignment,
-    spawn_generators,
-)
+from trafficval.sim.core import BatchedSim
+from trafficval.sim.drivers import EXTERNAL, PolicyDriver, assign, mixture_assignment
 from trafficval.sim.level0 import (
     Level0Driver,
     level0_actions,
@@ -27,7 +19,9 @@ from trafficval.sim.level0 import (
     level0_probs,
     level0_rule,
 )
+from trafficval.sim.motion import advance
 from trafficval.sim.reward import EFFORT, reward_terms
+from trafficval.sim.streams import BatchedGenerator, spawn_generators
 from trafficval.spaces import Action, Distance, Motion, Slot, StateSpace, observe
 
 SP = SpacesConfig()
@@ -471,3 +465,19 @@ def test_colliders_go_to_the_middle_of_the_largest_gap_of_their_lane() -> None:
             placed[i] = True
             checked += 1
     assert checked > 20
+
+
+def test_spread_columns_covers_every_lane() -> None:
+    """Training's learners (columns 0..7) start on every lane, far apart within one."""
+    config = load_config()[0]  # 125 vehicles on 5 lanes, 8 learners
+    sim = BatchedSim.from_config(config, 4, seed=3)
+    before = sorted(zip(sim.y[0], sim.lane[0], strict=True))
+    sim.spread_columns(8)
+    assert sorted(zip(sim.y[0], sim.lane[0], strict=True)) == before  # a permutation
+    for b in range(4):
+        lanes = sim.lane[b, :8]
+        assert set(lanes.tolist()) == {1, 2, 3, 4, 5}
+        for ln in set(lanes.tolist()):  # learners in one lane are far apart
+            y = np.sort(sim.y[b, :8][lanes == ln])
+            gaps = np.diff(np.concatenate([y, y[:1] + config.sim.road_length_m]))
+            assert len(y) == 1 or gaps.min() > 60.0

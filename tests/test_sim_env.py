@@ -12,7 +12,8 @@ import trafficval.sim  # registers the environment
 from trafficval.config import SimConfig, SpacesConfig
 from trafficval.policy import uniform_policy
 from trafficval.sim import ENV_ID, register_env
-from trafficval.sim.core import BatchedSim, PolicyDriver, assign
+from trafficval.sim.core import BatchedSim
+from trafficval.sim.drivers import PolicyDriver, assign
 from trafficval.spaces import N_ACTIONS, StateSpace
 
 pytest.importorskip("highway_env")

@@ -12,7 +12,8 @@ from trafficval.cli.sim import main as sim_main
 from trafficval.config import FEET_TO_M, Config, SimConfig, SpacesConfig
 from trafficval.ingest import WHITESPACE_COLUMNS, read_source
 from trafficval.policy import Policy, save_policy
-from trafficval.sim.core import BatchedSim, PolicyDriver, advance, mixture_assignment
+from trafficval.sim.core import BatchedSim
+from trafficval.sim.drivers import PolicyDriver, mixture_assignment
 from trafficval.sim.export import (
     GHOST_ID_BASE,
     export_run,
@@ -22,6 +23,7 @@ from trafficval.sim.export import (
     write_ngsim,
 )
 from trafficval.sim.level0 import Level0Driver, level0_probs
+from trafficval.sim.motion import advance
 from trafficval.spaces import Action, StateSpace
 from trafficval.steps import decision_steps
 

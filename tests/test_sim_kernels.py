@@ -1,7 +1,7 @@
 """The compiled core (trafficval.sim.kernels) against its numpy definition, bit for bit.
 
-tests/numpy_core.py is the numpy version of the step parts (one global sort,
-scene.find_neighbours, spaces.observe); the kernels must give identical trajectories,
+tests/support/numpy_sim.py composes the numpy definitions of the step parts (one global
+sort, scene.find_neighbours, spaces.observe); the kernels must give identical trajectories,
 scenes, collisions and re-placements, including ties and the seam of the ring.
 """
 
@@ -11,18 +11,19 @@ import dataclasses
 
 import numpy as np
 import pytest
-from numpy_core import NumpyBatchedSim
+from support.numpy_sim import NumpyBatchedSim
 
 from trafficval.config import SimConfig, SpacesConfig
 from trafficval.policy import uniform_policy
-from trafficval.sim.core import BatchedSim, PolicyDriver
+from trafficval.sim.core import BatchedSim
+from trafficval.sim.drivers import PolicyDriver
 from trafficval.sim.level0 import Level0Driver
 
 STEP_FIELDS = (
     "states", "actions", "observed_actions", "accel_mps2", "reward", "collided", "blocked",
     "clamped", "v_end_mps", "lane_end",
 )  # fmt: skip
-OBS_FIELDS = ("index", "gap_m", "closing_mps", "distance", "motion", "lane_position", "states")
+OBS_FIELDS = ("neighbour", "gap_m", "closing_mps", "distance", "motion", "lane_position", "states")
 
 
 def assert_same(a: BatchedSim, b: BatchedSim, where: str) -> None:
@@ -49,7 +50,7 @@ def test_trajectories_identical(
     lanes: int, vehicles: int, lane_position: bool, min_collisions: int
 ) -> None:
     sp = SpacesConfig(n_lanes=lanes, lane_position=lane_position)
-    sim = dataclasses.replace(SimConfig(), n_lanes=lanes, n_vehicles=vehicles)
+    sim = dataclasses.replace(SimConfig(), n_vehicles=vehicles)
     a, b = pair(4, sp, sim, seed=lanes)
     assert_same(a, b, "reset: ")
     collisions = 0
@@ -65,7 +66,7 @@ def test_trajectories_identical(
 def test_ties_and_seam_identical() -> None:
     """Equal positions (ties broken by row), a vehicle at 0 and one a hair below L."""
     sp = SpacesConfig(n_lanes=3)
-    sim = dataclasses.replace(SimConfig(), n_lanes=3, n_vehicles=8)
+    sim = dataclasses.replace(SimConfig(), n_vehicles=8)
     L = sim.road_length_m
     y = np.array([[0.0, 0.0, 10.0, 10.0, L - 1e-9, L - 3e-5, 300.0, 300.00004]])
     v = np.array([[20.0, 21.0, 22.0, 23.0, 24.0, 23.0, 22.0, 21.0]])
@@ -74,7 +75,7 @@ def test_ties_and_seam_identical() -> None:
     a.set_state(y, v, lane)
     b.set_state(y, v, lane)
     assert_same(a, b, "tied scene: ")
-    assert (a.observation.index >= 0).sum() > 10
+    assert (a.observation.neighbour >= 0).sum() > 10
     for _ in range(3):
         a.step()
         b.step()
@@ -121,7 +122,7 @@ def test_seam_and_tie_scenes_identical() -> None:
     the compiled scene, which lays out only the ghosts a search can return, gives the
     shared definition's neighbours (find_neighbours with its full ghost copies)."""
     sp = SpacesConfig(n_lanes=3)
-    sim = dataclasses.replace(SimConfig(), n_lanes=3, n_vehicles=30)
+    sim = dataclasses.replace(SimConfig(), n_vehicles=30)
     L = sim.road_length_m
     rng = np.random.default_rng(4)
     spots = np.array([0.0, 1e-9, 3e-5, 4.9e-5, 5.1e-5, L - 1e-9, L - 3e-5, L - 5e-5, 7.0])

@@ -8,6 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from trafficval.config import SpacesConfig
+from trafficval.sim.motion import sample_acceleration
 from trafficval.spaces import (
     Action,
     Distance,
@@ -18,7 +19,7 @@ from trafficval.spaces import (
     classify_distance,
     classify_motion,
     lane_position,
-    sample_acceleration,
+    observe,
 )
 
 CFG = SpacesConfig()
@@ -121,3 +122,41 @@ def test_sampled_accelerations_classify_back_to_their_action() -> None:
     assert np.all((acc[actions == 1] >= 0.5) & (acc[actions == 1] <= 2.5))
     assert np.all(acc[actions == 4] <= -3.5)
     assert np.all(sample_acceleration(np.array([5, 6]), rng, CFG) == 0.0)
+
+
+def _numpy_classes(gap: np.ndarray, c: np.ndarray, lane: np.ndarray) -> tuple[np.ndarray, ...]:
+    """DESIGN.md's class definitions written as numpy masks (the quantisers' old form)."""
+    visible = gap <= CFG.sight_m  # False for NaN
+    d = np.full(gap.shape, int(Distance.FAR))
+    d[visible & (gap <= CFG.far_m)] = Distance.NOMINAL
+    d[visible & (gap < CFG.close_m)] = Distance.CLOSE
+    m = np.full(gap.shape, int(Motion.STABLE))
+    m[c > CFG.stable_mps] = Motion.APPROACHING
+    m[c < -CFG.stable_mps] = Motion.DISTANCING
+    m[~visible | np.isnan(c)] = Motion.DISTANCING
+    lp = np.full(lane.shape, int(LanePosition.MIDDLE))
+    lp[lane <= 1] = LanePosition.LEFTMOST
+    lp[lane >= CFG.n_lanes] = LanePosition.RIGHTMOST
+    return d, m, lp
+
+
+def test_the_one_compiled_quantiser_is_the_definition_on_random_scenes() -> None:
+    """observe (the ingest's and, per vehicle, the simulator's quantiser) against the
+    class definitions as masks, with absent neighbours, NaN closing speeds and exact
+    boundary values."""
+    rng = np.random.default_rng(11)
+    n = 4000
+    edges = np.array([CFG.close_m, CFG.far_m, CFG.sight_m, 0.0])
+    gap = np.where(rng.random((n, 5)) < 0.2, rng.choice(edges, (n, 5)), rng.uniform(0, 60, (n, 5)))
+    gap[rng.random((n, 5)) < 0.1] = np.nan
+    c = rng.choice([-CFG.stable_mps, CFG.stable_mps, 0.0, 3.0, -3.0], (n, 5))
+    c = np.where(rng.random((n, 5)) < 0.5, rng.normal(0, 1, (n, 5)), c)
+    c[np.isnan(gap) | (rng.random((n, 5)) < 0.05)] = np.nan
+    lane = rng.integers(1, CFG.n_lanes + 1, n)
+    d, m, lp, state = observe(gap, c, lane, CFG)
+    d0, m0, lp0 = _numpy_classes(gap, c, lane)
+    assert np.array_equal(d, d0) and np.array_equal(m, m0) and np.array_equal(lp, lp0)
+    assert np.array_equal(state, StateSpace(CFG).encode(d0, m0, lp0))
+    assert np.array_equal(classify_distance(gap, CFG), d0)
+    assert np.array_equal(classify_motion(c, gap, CFG), m0)
+    assert np.array_equal(lane_position(lane, CFG), lp0)

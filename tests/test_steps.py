@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from ngsim_builders import Track, raw_table, write_whitespace
+from support.ngsim import Track, raw_table, write_whitespace
 
 from trafficval.config import load_config
 from trafficval.ingest import combine, read_source

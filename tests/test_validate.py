@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from conftest_helpers_validate import (
+from scipy.stats import multinomial
+from support.validation import (
     SPACES,
     make_policy,
     make_steps,
@@ -25,7 +26,6 @@ from conftest_helpers_validate import (
     write_policies,
     write_step_file,
 )
-from scipy.stats import multinomial
 
 from trafficval.artifacts import file_sha256
 from trafficval.cli.validate import main as validate_main

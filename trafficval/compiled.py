@@ -1,12 +1,20 @@
-"""What the compiled (numba) kernels of :mod:`trafficval.sim.kernels` and
-:mod:`trafficval.rl.kernels` share.
+"""What the compiled (numba) functions of the package share.
 
-Kernels are compiled on first use and cached on disk beside their module (numba's
+Compiled functions live beside the definitions they must equal (the quantisers in
+:mod:`trafficval.spaces`, the simulator's parts in :mod:`trafficval.sim`, the learner's
+step in :mod:`trafficval.rl.kernels`); the composed loops are
+:func:`trafficval.sim.kernels.step` and :func:`trafficval.rl.episode.run_episode`.
+They are compiled on first use and cached on disk beside their module (numba's
 ``cache=True``; ``NUMBA_CACHE_DIR`` moves the cache), so only the first run after an
 install or upgrade pays the compilation (~10-20 s on a 2-core machine). A cached
 function does not notice edits of the jitted functions it calls from other files
-(numba keys the cache by the function's own file): :mod:`trafficval.rl.episode`
-calls both kernel modules and says what to do.
+(numba keys the cache by the function's own file): after editing a part, remove the
+package's ``__pycache__`` folders (or touch the composing modules).
+
+numba's parallel loops (``prange``) lose stores made *through a named tuple's field*
+inside the loop body; the parallel functions here therefore call a one-ring function
+from the loop body (:func:`trafficval.sim.kernels.step_ring`) or read the fields into
+local arrays before the loop (:func:`trafficval.rl.kernels.observe_step`).
 """
 
 from __future__ import annotations

@@ -12,6 +12,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
+import numbers
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
@@ -26,6 +28,10 @@ else:  # pragma: no cover
 FEET_TO_M = 0.3048  # exact, by definition of the international foot
 FRAME_S = 0.1  # NGSIM frame period (10 Hz)
 DPI_RANGE = (20, 1200)  # report.dpi bounds (dots per inch)
+
+
+_MOVED = {"sim.n_lanes": "spaces.n_lanes"}
+"""Settings that moved to another section (the message says where)."""
 
 
 class ConfigError(ValueError):
@@ -106,7 +112,6 @@ class SimConfig:
     """The batched ring-road simulator."""
 
     n_vehicles: int = 125
-    n_lanes: int = 5
     lane_width_m: float = 3.7
     road_length_m: float = 600.0
     step_s: float = 1.0
@@ -117,17 +122,100 @@ class SimConfig:
     vehicle_length_m: float = 4.5
 
     def __post_init__(self) -> None:
-        _positive(self, "sim", "n_vehicles", "n_lanes", "lane_width_m", "road_length_m")
+        _positive(self, "sim", "n_vehicles", "lane_width_m", "road_length_m")
         _positive(self, "sim", "step_s", "v_min_mps", "v_max_mps", "vehicle_length_m")
         _nonnegative(self, "sim", "v_init_sd_mps")
         if self.v_min_mps >= self.v_max_mps:
             raise ConfigError("sim: need v_min_mps < v_max_mps")
-        capacity = int(self.n_lanes * self.road_length_m // (2.0 * self.vehicle_length_m))
+
+    def check_fits(self, n_lanes: int) -> None:
+        """Raise :class:`ConfigError` unless the vehicles fit on ``n_lanes`` lanes of the
+        ring (``spaces.n_lanes``: one lane count for the road and the state space)."""
+        capacity = int(n_lanes * self.road_length_m // (2.0 * self.vehicle_length_m))
         if self.n_vehicles > capacity:
             raise ConfigError(
-                f"sim.n_vehicles = {self.n_vehicles} does not fit on {self.n_lanes} lanes of "
-                f"{self.road_length_m} m (at most {capacity} with one vehicle length of spacing)"
+                f"sim.n_vehicles = {self.n_vehicles} does not fit on spaces.n_lanes = {n_lanes} "
+                f"lanes of {self.road_length_m} m (at most {capacity} with one vehicle length "
+                "of spacing)"
             )
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    r"""Hyper-parameters of the Jaakkola learner (:class:`~trafficval.rl.jaakkola.JaakkolaLearner`).
+
+    Parameters
+    ----------
+    gamma0 : float, default 0.9
+        Initial discount γ_1, in (0, 1). A decision step is 1 s, so 1/(1 − γ0) = 10 steps is an
+        initial credit horizon of about 10 s: long enough to connect an action with the gap and
+        speed changes it causes (a closing gap, a lane change completing, a collision a few
+        seconds later), short enough that the early, noisy average reward R does not dominate
+        the returns.
+    gamma_tau_steps : float, default 10_000
+        Time constant τ (in global steps) of the schedule
+
+            γ_t = 1 − (1 − γ0) · τ / (τ + t − 1),   t = 1, 2, …
+
+        so γ_1 = γ0 and γ_t → 1 as t → ∞ (the method requires γ to converge to 1, so that Q
+        becomes the undiscounted, average-reward-relative value). With the defaults γ is 0.95 at
+        t = 10^4, 0.991 at 10^5 and 0.999 at 10^6: training runs of 10^5–10^6 global steps end
+        with a horizon of 100–1,000 s, far beyond the interactions that matter in traffic,
+        while the discount has changed slowly enough for Q (an average over all visits) to
+        follow. ``math.inf`` gives a constant γ = γ0 (not the method; useful for analysis).
+    epsilon : float, default 0.02
+        Policy step ε in [0, 1]: at every visit π(·|s) moves a fraction ε toward the greedy
+        policy in Q(s,·). A state visited n times has moved 1 − (1 − ε)^n of the way: with
+        0.02, about 33 % after 20 visits, 87 % after 100, 98 % after 200. The method needs the
+        policy to change slowly relative to the Q estimates (Q(s,a) averages the returns of all
+        K(s,a) visits, noise ~ 1/√K), so that a few lucky returns do not make π deterministic
+        at a state; yet fast enough that frequently visited traffic states (thousands of
+        visits in a run) do converge. Values of 0.01–0.05 trade these; 0 freezes π (policy
+        evaluation only), 1 makes π greedy at once.
+    tie_tolerance : float, default 1e-12
+        Actions whose Q(s,a) is within ``tie_tolerance · max(1, |max_a Q(s,a)|)`` of the maximum
+        share the greedy mass equally. Relative above 1 so that the tolerance stays meaningful
+        for large rewards (the collision weight is 1000); tiny, so that only numerically equal
+        values (e.g. never-tried actions, Q exactly 0) tie. Must be ≥ 0 and finite.
+
+    Raises
+    ------
+    ConfigError
+        If a setting is out of range or not a real number; the message names the setting
+        (``learner.<name>``).
+
+    References
+    ----------
+    .. [1] T. Jaakkola, S. P. Singh and M. I. Jordan, "Reinforcement learning algorithm for
+       partially observable Markov decision problems", NIPS 7, 1995, pp. 345-352.
+    """
+
+    gamma0: float = 0.9
+    gamma_tau_steps: float = 10_000.0
+    epsilon: float = 0.02
+    tie_tolerance: float = 1e-12
+
+    def __post_init__(self) -> None:
+        if not _is_real(self.gamma0) or not 0.0 < float(self.gamma0) < 1.0:
+            raise ConfigError(f"learner.gamma0 must be in (0, 1), got {self.gamma0!r}")
+        tau = self.gamma_tau_steps
+        if not _is_real(tau) or math.isnan(float(tau)) or not float(tau) > 0.0:
+            raise ConfigError(
+                f"learner.gamma_tau_steps must be > 0 (math.inf for a constant discount), "
+                f"got {tau!r}"
+            )
+        if not _is_real(self.epsilon) or not 0.0 <= float(self.epsilon) <= 1.0:
+            raise ConfigError(f"learner.epsilon must be in [0, 1], got {self.epsilon!r}")
+        tol = self.tie_tolerance
+        if not _is_real(tol) or not math.isfinite(float(tol)) or float(tol) < 0.0:
+            raise ConfigError(f"learner.tie_tolerance must be finite and >= 0, got {tol!r}")
+
+    def gamma(self, t: int) -> float:
+        """Discount γ_t of global step ``t`` (1-based): 1 − (1 − γ0)·τ/(τ + t − 1)."""
+        tau = float(self.gamma_tau_steps)
+        if math.isinf(tau):
+            return float(self.gamma0)
+        return 1.0 - (1.0 - float(self.gamma0)) * tau / (tau + (t - 1))
 
 
 @dataclass(frozen=True)
@@ -224,12 +312,6 @@ class ReportConfig:
             )
 
 
-def _learner_default() -> Any:
-    from trafficval.rl.jaakkola import JaakkolaConfig
-
-    return JaakkolaConfig()
-
-
 @dataclass(frozen=True)
 class Config:
     """All settings of all stages."""
@@ -238,10 +320,13 @@ class Config:
     ingest: IngestConfig = field(default_factory=IngestConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     sim: SimConfig = field(default_factory=SimConfig)
-    learner: Any = field(default_factory=_learner_default)
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     validate: ValidateConfig = field(default_factory=ValidateConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
+
+    def __post_init__(self) -> None:
+        self.sim.check_fits(self.spaces.n_lanes)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """Plain nested dict (tuples as lists): what artefacts record as their config."""
@@ -256,11 +341,7 @@ class Config:
 
 def _section_types() -> dict[str, type]:
     hints = get_type_hints(Config)
-    out: dict[str, type] = {}
-    for f in fields(Config):
-        t = hints[f.name]
-        out[f.name] = type(f.default_factory()) if t is Any else t  # type: ignore[misc,operator]
-    return out
+    return {f.name: hints[f.name] for f in fields(Config)}
 
 
 def _coerce(value: Any, typ: Any, where: str) -> Any:
@@ -365,6 +446,10 @@ def load_config(
             hints = get_type_hints(cls)
             for name, value in table.items():
                 if name not in hints:
+                    if f"{section}.{name}" in _MOVED:
+                        raise ConfigError(
+                            f"{where}: {section}.{name} is now {_MOVED[f'{section}.{name}']}"
+                        )
                     known = ", ".join(f.name for f in fields(cls))
                     raise ConfigError(f"{where}: unknown setting {section}.{name} (known: {known})")
                 merged[section][name] = _coerce(value, hints[name], f"{where}: {section}.{name}")
@@ -376,10 +461,12 @@ def load_config(
         except ConfigError as exc:
             src = sorted({origin[f"{section}.{k}"] for k in merged[section]}) or ["defaults"]
             raise ConfigError(f"{', '.join(src)}: {exc}") from None
-        except ValueError as exc:
-            src = sorted({origin[f"{section}.{k}"] for k in merged[section]}) or ["defaults"]
-            raise ConfigError(f"{', '.join(src)}: {section}: {exc}") from None
-    return Config(**built), origin
+    try:
+        return Config(**built), origin
+    except ConfigError as exc:  # settings of several sections that do not go together
+        keys = [f"{sec}.{k}" for sec in ("sim", "spaces") for k in merged[sec]]
+        src = sorted({origin[k] for k in keys}) or ["defaults"]
+        raise ConfigError(f"{', '.join(src)}: {exc}") from None
 
 
 def config_from_dict(data: Mapping[str, Mapping[str, Any]]) -> Config:
@@ -400,3 +487,8 @@ def _nonnegative(obj: Any, section: str, *names: str) -> None:
         value = getattr(obj, name)
         if not value >= 0:
             raise ConfigError(f"{section}.{name} must be >= 0, got {value}")
+
+
+def _is_real(x: object) -> bool:
+    """A real number (numpy's scalars included), not a bool: what the learner's checks accept."""
+    return isinstance(x, numbers.Real) and not isinstance(x, bool)

@@ -3,7 +3,13 @@
 Real drivers (ingest) and simulated drivers (sim) are both described with these
 functions; there is deliberately exactly one implementation of each quantiser so
 that a KS comparison measures drivers against models, not one code against
-another (see DESIGN.md, "The one idea that holds it together").
+another (see DESIGN.md, "The one idea that holds it together"). Each class is one
+compiled scalar function (:func:`distance_class`, :func:`motion_class`,
+:func:`lane_position_class`, :func:`action_class`, and :func:`slot_digit` /
+:func:`lane_digit` for the state id): the array functions the ingest calls
+(:func:`classify_distance`, :func:`observe`, :meth:`StateSpace.encode`, ...) loop over
+them, and the simulator's compiled ring scene (:mod:`trafficval.sim.scene`) and motion
+(:mod:`trafficval.sim.motion`) call the very same functions per vehicle.
 
 State ids use a mixed radix: each of the five slots contributes the digit
 ``3 * distance + motion`` (0..8) with weight ``9 ** slot``; the lane position,
@@ -15,7 +21,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Any, NamedTuple
 
+import numba as nb
 import numpy as np
 import numpy.typing as npt
 
@@ -76,45 +84,183 @@ N_ACTIONS = len(Action)
 SLOT_NAMES: tuple[str, ...] = tuple(s.name.lower() for s in Slot)
 ACTION_NAMES: tuple[str, ...] = tuple(a.name.lower() for a in Action)
 _DIGIT = 9  # 3 distance classes x 3 motion classes per slot
+_BASE = _DIGIT**N_SLOTS  # weight of the lane-position digit
+_POW = np.array([_DIGIT**s for s in range(N_SLOTS)], dtype=np.int64)
+# plain ints for the compiled quantisers
+_CLOSE, _NOMINAL, _FAR = int(Distance.CLOSE), int(Distance.NOMINAL), int(Distance.FAR)
+_APPROACHING, _STABLE, _DISTANCING = (
+    int(Motion.APPROACHING), int(Motion.STABLE), int(Motion.DISTANCING),
+)  # fmt: skip
+_LEFTMOST, _MIDDLE, _RIGHTMOST = (
+    int(LanePosition.LEFTMOST), int(LanePosition.MIDDLE), int(LanePosition.RIGHTMOST),
+)  # fmt: skip
+_MAINTAIN, _ACC, _DEC = int(Action.MAINTAIN), int(Action.ACCELERATE), int(Action.DECELERATE)
+_HACC, _HDEC = int(Action.HARD_ACCELERATE), int(Action.HARD_DECELERATE)
+_LEFT, _RIGHT = int(Action.MOVE_LEFT), int(Action.MOVE_RIGHT)
+
+
+class Quantiser(NamedTuple):
+    """The thresholds of the quantisers as plain numbers, for the compiled code.
+
+    :func:`quantiser` builds it from a :class:`~trafficval.config.SpacesConfig`; the
+    simulator's ring scene (:mod:`trafficval.sim.scene`) carries one in its step
+    parameters, so both paths classify with the same numbers and the same functions.
+    """
+
+    close_m: float
+    far_m: float
+    sight_m: float
+    stable_mps: float
+    maintain_mps2: float
+    hard_mps2: float
+    n_lanes: int
+    with_lane_position: bool
+
+
+def quantiser(config: SpacesConfig) -> Quantiser:
+    """The :class:`Quantiser` of a spaces config."""
+    return Quantiser(
+        close_m=float(config.close_m), far_m=float(config.far_m), sight_m=float(config.sight_m),
+        stable_mps=float(config.stable_mps), maintain_mps2=float(config.maintain_mps2),
+        hard_mps2=float(config.hard_mps2), n_lanes=int(config.n_lanes),
+        with_lane_position=bool(config.lane_position),
+    )  # fmt: skip
+
+
+# ---------------------------------------------------------------- the quantisers
+# One compiled definition of each class, called element by element by the array
+# functions below (the NGSIM ingest) and by the simulator's ring scene.  Selects rather
+# than branches where the data decide; NaN compares false, so an absent neighbour
+# (gap and closing NaN) is FAR and DISTANCING without a special case.
+@nb.njit(cache=True, nogil=True)
+def distance_class(gap_m: float, q: Quantiser) -> int:
+    """close < ``close_m`` <= nominal <= ``far_m`` < far; NaN (absent) is FAR.
+
+    ``close_m <= far_m <= sight_m`` (:class:`~trafficval.config.SpacesConfig` checks
+    it), so a gap beyond the sight range is FAR too.
+    """
+    return _FAR - (1 if gap_m <= q.far_m else 0) - (1 if gap_m < q.close_m else 0)
+
+
+@nb.njit(cache=True, nogil=True)
+def motion_class(closing_mps: float, gap_m: float, q: Quantiser) -> int:
+    """Sign of the closing speed ``c = -d(gap)/dt`` with a dead band of ``stable_mps``.
+
+    A neighbour that is absent or beyond the sight range cannot be seen, so it is
+    DISTANCING, like an absent one (DESIGN.md: absent vehicles are distancing).
+    """
+    c = closing_mps
+    trend = (1 if c < -q.stable_mps else 0) - (1 if c > q.stable_mps else 0)
+    seen = gap_m <= q.sight_m and not np.isnan(c)
+    return _STABLE + trend if seen else _DISTANCING
+
+
+@nb.njit(cache=True, nogil=True)
+def lane_position_class(lane: int, q: Quantiser) -> int:
+    """LEFTMOST for lane <= 1, RIGHTMOST for lane >= ``n_lanes``, else MIDDLE."""
+    if lane >= q.n_lanes:
+        return _RIGHTMOST
+    if lane <= 1:
+        return _LEFTMOST
+    return _MIDDLE
+
+
+@nb.njit(cache=True, nogil=True)
+def slot_digit(distance: int, motion: int, slot: int) -> int:
+    """The contribution ``(3 distance + motion) 9 ** slot`` of one slot to the state id."""
+    return (3 * distance + motion) * _POW[slot]
+
+
+@nb.njit(cache=True, nogil=True)
+def lane_digit(lane_pos: int, q: Quantiser) -> int:
+    """The contribution ``9 ** 5 lane_position`` of the lane position (0 without it)."""
+    return lane_pos * _BASE if q.with_lane_position else 0
+
+
+@nb.njit(cache=True, nogil=True)
+def action_class(accel_mps2: float, lane_change: int, q: Quantiser) -> int:
+    """Action of a decision step from its mean acceleration and signed lane change.
+
+    A lane change wins over the longitudinal class; NaN is MAINTAIN.
+    """
+    if lane_change < 0:
+        return _LEFT
+    if lane_change > 0:
+        return _RIGHT
+    mag = abs(accel_mps2)
+    if mag >= q.hard_mps2:
+        return _HACC if accel_mps2 > 0 else (_HDEC if accel_mps2 < 0 else _MAINTAIN)
+    if mag >= q.maintain_mps2:
+        return _ACC if accel_mps2 > 0 else (_DEC if accel_mps2 < 0 else _MAINTAIN)
+    return _MAINTAIN
+
+
+@nb.njit(cache=True, nogil=True)
+def _distance_rows(gap: np.ndarray, q: Quantiser, out: np.ndarray) -> None:
+    for i in range(gap.shape[0]):
+        out[i] = distance_class(gap[i], q)
+
+
+@nb.njit(cache=True, nogil=True)
+def _motion_rows(c: np.ndarray, gap: np.ndarray, q: Quantiser, out: np.ndarray) -> None:
+    for i in range(c.shape[0]):
+        out[i] = motion_class(c[i], gap[i], q)
+
+
+@nb.njit(cache=True, nogil=True)
+def _lane_rows(lane: np.ndarray, q: Quantiser, out: np.ndarray) -> None:
+    for i in range(lane.shape[0]):
+        out[i] = lane_position_class(lane[i], q)
+
+
+@nb.njit(cache=True, nogil=True)
+def _action_rows(a: np.ndarray, dl: np.ndarray, q: Quantiser, out: np.ndarray) -> None:
+    for i in range(a.shape[0]):
+        out[i] = action_class(a[i], dl[i], q)
+
+
+@nb.njit(cache=True, nogil=True)
+def _encode_rows(
+    d: np.ndarray, m: np.ndarray, lp: np.ndarray, q: Quantiser, out: np.ndarray
+) -> None:
+    for i in range(d.shape[0]):
+        st = lane_digit(lp[i], q)
+        for s in range(d.shape[1]):
+            st += slot_digit(d[i, s], m[i, s], s)
+        out[i] = st
+
+
+def _flat_map(kernel: Any, q: Quantiser, *arrays: Any, dtypes: tuple[Any, ...]) -> IntArray:
+    """``kernel`` over the broadcast ``arrays`` (flattened), shaped back."""
+    parts = np.broadcast_arrays(
+        *(np.asarray(a, dtype=t) for a, t in zip(arrays, dtypes, strict=True))
+    )
+    shape = parts[0].shape
+    flat = [np.ascontiguousarray(p.reshape(-1)) for p in parts]
+    out = np.empty(flat[0].size, dtype=np.int64)
+    kernel(*flat, q, out)
+    return out.reshape(shape)
 
 
 def classify_distance(gap_m: npt.ArrayLike, config: SpacesConfig) -> IntArray:
-    """Distance class of gaps; NaN (absent) and gaps beyond the sight range are FAR.
-
-    close < ``close_m`` <= nominal <= ``far_m`` < far (DESIGN.md).
-    """
-    gap = np.asarray(gap_m, dtype=np.float64)
-    visible = gap <= config.sight_m  # False for NaN
-    out = np.full(gap.shape, int(Distance.FAR), dtype=np.int64)
-    out[visible & (gap <= config.far_m)] = Distance.NOMINAL
-    out[visible & (gap < config.close_m)] = Distance.CLOSE
-    return out
+    """Distance class of gaps (:func:`distance_class`); NaN (absent) and gaps beyond
+    the sight range are FAR."""
+    return _flat_map(_distance_rows, quantiser(config), gap_m, dtypes=(np.float64,))
 
 
 def classify_motion(
     closing_mps: npt.ArrayLike, gap_m: npt.ArrayLike, config: SpacesConfig
 ) -> IntArray:
-    """Motion class from the closing speed c = -d(gap)/dt (c > 0: the gap shrinks).
-
-    A neighbour that is absent or beyond the sight range cannot be seen, so it is
-    DISTANCING, like an absent one (DESIGN.md: absent vehicles are distancing).
-    """
-    c = np.asarray(closing_mps, dtype=np.float64)
-    gap = np.asarray(gap_m, dtype=np.float64)
-    out = np.full(c.shape, int(Motion.STABLE), dtype=np.int64)
-    out[c > config.stable_mps] = Motion.APPROACHING
-    out[c < -config.stable_mps] = Motion.DISTANCING
-    out[~(gap <= config.sight_m) | np.isnan(c)] = Motion.DISTANCING
-    return out
+    """Motion class from the closing speed c = -d(gap)/dt (c > 0: the gap shrinks);
+    :func:`motion_class`."""
+    return _flat_map(
+        _motion_rows, quantiser(config), closing_mps, gap_m, dtypes=(np.float64, np.float64)
+    )
 
 
 def lane_position(lane: npt.ArrayLike, config: SpacesConfig) -> IntArray:
     """Lane position of 1-based lane ids (1 = leftmost, ``config.n_lanes`` = rightmost)."""
-    ln = np.asarray(lane, dtype=np.int64)
-    out = np.full(ln.shape, int(LanePosition.MIDDLE), dtype=np.int64)
-    out[ln <= 1] = LanePosition.LEFTMOST
-    out[ln >= config.n_lanes] = LanePosition.RIGHTMOST
-    return out
+    return _flat_map(_lane_rows, quantiser(config), lane, dtypes=(np.int64,))
 
 
 def classify_action(
@@ -123,46 +269,12 @@ def classify_action(
     """Action of a decision step from its mean acceleration and lane change.
 
     ``lane_change`` is the signed change of lane id over the step (negative: to a
-    lower id, i.e. left). A lane change wins over the longitudinal class.
+    lower id, i.e. left). A lane change wins over the longitudinal class
+    (:func:`action_class`, which the simulator calls for its observed actions).
     """
-    a = np.asarray(accel_mps2, dtype=np.float64)
-    dl = np.asarray(lane_change, dtype=np.int64)
-    mag = np.abs(a)
-    out = np.full(a.shape, int(Action.MAINTAIN), dtype=np.int64)
-    soft = (mag >= config.maintain_mps2) & (mag < config.hard_mps2)
-    hard = mag >= config.hard_mps2
-    out[soft & (a > 0)] = Action.ACCELERATE
-    out[soft & (a < 0)] = Action.DECELERATE
-    out[hard & (a > 0)] = Action.HARD_ACCELERATE
-    out[hard & (a < 0)] = Action.HARD_DECELERATE
-    out[dl < 0] = Action.MOVE_LEFT
-    out[dl > 0] = Action.MOVE_RIGHT
-    return out
-
-
-def sample_acceleration(
-    actions: npt.ArrayLike, rng: np.random.Generator, config: SpacesConfig
-) -> FloatArray:
-    """Acceleration (m/s^2) the simulator applies for each action over one step.
-
-    maintain N(0, sd); (de)accelerate U[low, high] with sign; hard +-(base + |N(0, sd)|);
-    lane changes keep the speed (0). Every vehicle takes one standard normal z (maintain
-    uses z, hard |z|: a vehicle takes one action, so one draw serves both) and one
-    uniform, whatever its action: the random streams do not depend on the action mix,
-    so changing one vehicle's action leaves every other vehicle's draws as they were.
-    """
-    act = np.asarray(actions, dtype=np.int64)
-    n = act.shape
-    normal = rng.standard_normal(n)
-    uniform = rng.uniform(config.accel_low_mps2, config.accel_high_mps2, n)
-    hard = config.hard_base_mps2 + np.abs(normal) * config.hard_sd_mps2
-    out = np.zeros(n, dtype=np.float64)
-    out = np.where(act == Action.MAINTAIN, normal * config.maintain_sd_mps2, out)
-    out = np.where(act == Action.ACCELERATE, uniform, out)
-    out = np.where(act == Action.DECELERATE, -uniform, out)
-    out = np.where(act == Action.HARD_ACCELERATE, hard, out)
-    out = np.where(act == Action.HARD_DECELERATE, -hard, out)
-    return out
+    return _flat_map(
+        _action_rows, quantiser(config), accel_mps2, lane_change, dtypes=(np.float64, np.int64)
+    )
 
 
 @dataclass(frozen=True)
@@ -193,11 +305,12 @@ class StateSpace:
         for name, arr in (("distance", d), ("motion", m), ("lane_pos", lp)):
             if arr.size and (arr.min() < 0 or arr.max() > 2):
                 raise ValueError(f"{name} classes must be in 0..2")
-        weights = _DIGIT ** np.arange(N_SLOTS, dtype=np.int64)
-        state = ((3 * d + m) * weights).sum(axis=1)
-        if self.config.lane_position:
-            state = state + lp * _DIGIT**N_SLOTS
-        return state.astype(np.int64)
+        state = np.empty(d.shape[0], dtype=np.int64)
+        _encode_rows(
+            np.ascontiguousarray(d), np.ascontiguousarray(m), np.ascontiguousarray(lp),
+            quantiser(self.config), state,
+        )  # fmt: skip
+        return state
 
     def decode(self, state: npt.ArrayLike) -> tuple[IntArray, IntArray, IntArray]:
         """Classes ``(distance (n,5), motion (n,5), lane_pos (n,))`` of state ids.
@@ -254,8 +367,46 @@ def observe(
 
     ``gap_m`` and ``closing_mps`` have shape (n, 5) in :class:`Slot` order with NaN
     for an absent neighbour (as returned by :func:`trafficval.scene.find_neighbours`).
+    One compiled pass of the functions the simulator's ring scene calls.
     """
-    d = classify_distance(gap_m, config)
-    m = classify_motion(closing_mps, gap_m, config)
-    lp = lane_position(lane, config)
-    return d, m, lp, StateSpace(config).encode(d, m, lp)
+    gap = np.ascontiguousarray(gap_m, dtype=np.float64)
+    c = np.ascontiguousarray(closing_mps, dtype=np.float64)
+    ln = np.ascontiguousarray(lane, dtype=np.int64)
+    if gap.ndim != 2 or gap.shape[1] != N_SLOTS or c.shape != gap.shape:
+        raise ValueError(
+            f"gap_m and closing_mps must both have shape (n, {N_SLOTS}); "
+            f"got {gap.shape} and {c.shape}"
+        )
+    if ln.shape != gap.shape[:1]:
+        raise ValueError(f"lane must have shape ({gap.shape[0]},), got {ln.shape}")
+    n = gap.shape[0]
+    d = np.empty((n, N_SLOTS), dtype=np.int64)
+    m = np.empty((n, N_SLOTS), dtype=np.int64)
+    lp = np.empty(n, dtype=np.int64)
+    state = np.empty(n, dtype=np.int64)
+    _observe_rows(gap, c, ln, quantiser(config), d, m, lp, state)
+    return d, m, lp, state
+
+
+@nb.njit(cache=True, nogil=True)
+def _observe_rows(
+    gap: np.ndarray,
+    c: np.ndarray,
+    lane: np.ndarray,
+    q: Quantiser,
+    d: np.ndarray,
+    m: np.ndarray,
+    lp: np.ndarray,
+    state: np.ndarray,
+) -> None:
+    for i in range(gap.shape[0]):
+        lpi = lane_position_class(lane[i], q)
+        st = lane_digit(lpi, q)
+        for s in range(gap.shape[1]):
+            dc = distance_class(gap[i, s], q)
+            mc = motion_class(c[i, s], gap[i, s], q)
+            d[i, s] = dc
+            m[i, s] = mc
+            st += slot_digit(dc, mc, s)
+        lp[i] = lpi
+        state[i] = st

@@ -26,7 +26,8 @@ import numpy as np
 from trafficval.artifacts import provenance
 from trafficval.config import Config
 from trafficval.policy import Policy, PolicyError, check_one_run, find_policies, load_policy
-from trafficval.sim.core import BatchedSim, driver_for, mixture_assignment
+from trafficval.sim.core import BatchedSim
+from trafficval.sim.drivers import driver_for, mixture_assignment
 from trafficval.sim.export import ExportSummary, export_run
 
 TRAJECTORIES_NAME = "synthetic-us101.txt"
@@ -82,7 +83,7 @@ def mixture_sim(
     """A simulator whose drivers are a known mixture of ``policies`` (by level).
 
     The root seed is split in two: one stream for the simulation, one for which
-    vehicle follows which level (:func:`~trafficval.sim.core.mixture_assignment`).
+    vehicle follows which level (:func:`~trafficval.sim.drivers.mixture_assignment`).
     """
     if envs < 1:
         raise ValueError(f"envs must be >= 1, got {envs}")
@@ -97,10 +98,9 @@ def mixture_sim(
     assignment = mixture_assignment(
         envs, config.sim.n_vehicles, w, np.random.default_rng(assign_seed)
     )
-    sim = BatchedSim(
-        envs, drivers=drivers, assignment=assignment, seed=sim_seed,
-        sim=config.sim, spaces=config.spaces, reward=config.reward,
-    )  # fmt: skip
+    sim = BatchedSim.from_config(
+        config, envs, drivers=drivers, assignment=assignment, seed=sim_seed
+    )
     return sim, levels, w
 
 

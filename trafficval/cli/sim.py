@@ -68,7 +68,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         from trafficval.artifacts import check_output_file
         from trafficval.config import ConfigError
         from trafficval.policy import load_policy
-        from trafficval.sim.core import BatchedSim, driver_for
+        from trafficval.sim.core import BatchedSim
+        from trafficval.sim.drivers import driver_for
         from trafficval.sim.export import simulate, write_ngsim
 
         stem = Path(args.policy).with_suffix("")
@@ -84,13 +85,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             policy = load_policy(args.policy, spaces=config.spaces)
         seed = config.train.seed if args.seed is None else args.seed
         try:
-            sim = BatchedSim(
-                args.envs,
-                drivers=[driver_for(policy, config.spaces)],
-                seed=seed,
-                sim=config.sim,
-                spaces=config.spaces,
-                reward=config.reward,
+            sim = BatchedSim.from_config(
+                config, args.envs, drivers=[driver_for(policy, config.spaces)], seed=seed
             )
         except ValueError as exc:
             raise ConfigError(str(exc)) from None

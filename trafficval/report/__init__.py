@@ -9,21 +9,22 @@
   and, with the decision steps, the action and state-component shares.
 
 The report is a list of sections. A section builder is a function
-``ReportContext -> list[Section]`` (empty when it has nothing to show); the page is
-the concatenation of :data:`DEFAULT_SECTIONS`. Two builders are planned and have
-their slot already: ``training_diagnostics`` (reward/entropy curves the trainer saves
-beside the policies; the policy files are in ``ctx.meta["inputs"]["policies"]``) and
-``recovery`` (when the results carry ``true_level``: acceptance of the generating
-level, confusion matrix true level x best-accepted level). Replace their stub in
-:mod:`trafficval.report.sections` or pass ``sections=`` to :func:`build_report`.
+``ReportContext -> list[Section]`` (empty when it has nothing to show; the data model
+is :mod:`trafficval.report.model`); the page is the concatenation of what the builders
+of :func:`default_sections` return, in that order: the overview, headline tables and
+per-n_limit results and the data of :mod:`trafficval.report.sections`, the training
+diagnostics (reward and entropy curves the trainer saved beside the policies the
+results were made from, :mod:`trafficval.report.training`), the recovery of known
+drivers (only when the results carry ``true_level``, :mod:`trafficval.report.recovery`)
+and the provenance. Pass ``sections=`` to :func:`build_report` for another page.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,74 +33,27 @@ import pandas as pd
 from trafficval import __version__
 from trafficval.artifacts import atomic_path, file_sha256, write_text_atomic
 from trafficval.config import ReportConfig, SpacesConfig
-from trafficval.validate import ValidationError, alpha_of, comparisons, headline, summarize
-
-
-@dataclass
-class FigureItem:
-    """One figure: ``name`` is the PNG's file stem, ``png`` its bytes."""
-
-    name: str
-    caption: str
-    png: bytes
-
-
-@dataclass
-class TableItem:
-    """One table; written as ``<name>.csv`` when ``csv`` (with full precision)."""
-
-    name: str
-    caption: str
-    frame: pd.DataFrame
-    digits: int = 1
-    csv: bool = True
-
-
-@dataclass
-class Section:
-    """A part of the report; ``paragraphs`` are plain text (escaped when rendered)."""
-
-    key: str
-    title: str
-    paragraphs: list[str] = field(default_factory=list)
-    tables: list[TableItem] = field(default_factory=list)
-    figures: list[FigureItem] = field(default_factory=list)
-    html: str = ""  # trusted extra markup, for builders that need more than the above
-    extra_csv: list[TableItem] = field(default_factory=list)  # CSV only, not shown
-
-
-@dataclass
-class ReportContext:
-    """Everything a section builder may read."""
-
-    results: pd.DataFrame
-    meta: dict[str, Any]
-    summary: pd.DataFrame
-    headline: pd.DataFrame
-    comparisons: pd.DataFrame
-    config: ReportConfig
-    spaces: SpacesConfig | None = None
-    steps: pd.DataFrame | None = None
-    steps_meta: dict[str, Any] | None = None
-    inputs: dict[str, str] = field(default_factory=dict)  # report input file -> SHA-256
-
-    @property
-    def n_limits(self) -> list[int]:
-        return sorted(int(v) for v in self.summary["n_limit"].unique())
-
-    @property
-    def models(self) -> list[str]:
-        return [str(m) for m in self.results["model"].cat.categories]
-
-    @property
-    def levels(self) -> dict[str, int]:
-        return {m["name"]: int(m["level"]) for m in self.meta.get("models", [])} or {
-            str(k): int(v)
-            for k, v in self.results.groupby("model", observed=True)["level"].first().items()
-        }
-
-
-SectionBuilder = Callable[[ReportContext], list[Section]]
+from trafficval.dataset import read_steps
+from trafficval.report import sections as _sections
+from trafficval.report.html import render_html, render_markdown
+from trafficval.report.model import (
+    FigureItem,
+    ReportContext,
+    Section,
+    SectionBuilder,
+    TableItem,
+    config_rows,
+)
+from trafficval.report.recovery import recovery_section
+from trafficval.report.training import training_diagnostics
+from trafficval.validate import (
+    ValidationError,
+    alpha_of,
+    comparisons,
+    headline,
+    read_results,
+    summarize,
+)
 
 
 @dataclass
@@ -156,17 +110,14 @@ def _labelled(
 
 def default_sections() -> list[SectionBuilder]:
     """The report's sections, in page order (see the module docstring)."""
-    from trafficval.report import sections as s
-    from trafficval.report.recovery import recovery_section
-
     return [
-        s.overview,
-        s.headline_tables,
-        s.per_n_limit,
-        s.data,
-        s.training_diagnostics,
+        _sections.overview,
+        _sections.headline_tables,
+        _sections.per_n_limit,
+        _sections.data,
+        training_diagnostics,
         recovery_section,
-        s.provenance,
+        _sections.provenance,
     ]
 
 
@@ -177,8 +128,6 @@ def build_report(
     sections: Sequence[SectionBuilder] | None = None,
 ) -> ReportFiles:
     """Render every section and write the page, the Markdown, the PNGs and the CSVs."""
-    from trafficval.report.html import render_html, render_markdown
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     built: list[Section] = []
@@ -241,9 +190,6 @@ def write_report(
     config: ReportConfig | None = None,
 ) -> ReportFiles:
     """Read a results file (and optionally the decision steps) and build the report."""
-    from trafficval.dataset import read_steps
-    from trafficval.validate import read_results
-
     results, meta = read_results(results_path)
     if results.empty:
         raise ValidationError(
@@ -271,12 +217,6 @@ def write_report(
     return build_report(ctx, out_dir)
 
 
-def config_rows(obj: Any) -> list[tuple[str, str]]:
-    """``(setting, value)`` rows of a settings dataclass or dict."""
-    d = dataclasses.asdict(obj) if dataclasses.is_dataclass(obj) else dict(obj)  # type: ignore[arg-type]
-    return [(str(k), str(v)) for k, v in d.items()]
-
-
 __all__ = [
     "FigureItem",
     "ReportContext",
@@ -285,6 +225,7 @@ __all__ = [
     "SectionBuilder",
     "TableItem",
     "build_report",
+    "config_rows",
     "default_sections",
     "make_context",
     "write_report",

@@ -11,8 +11,8 @@ import numpy as np
 import pandas as pd
 
 from trafficval.recovery import ACCEPTANCE_TARGET, has_truth, recovery
-from trafficval.report import FigureItem, ReportContext, Section, TableItem
 from trafficval.report import figures as fg
+from trafficval.report.model import FigureItem, ReportContext, Section, TableItem
 
 
 def _confusion_figure(conf: pd.DataFrame, n_limit: int) -> fg.Figure:

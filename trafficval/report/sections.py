@@ -1,4 +1,9 @@
-"""The report's section builders (``ReportContext -> list[Section]``), in page order.
+"""The report's general section builders (``ReportContext -> list[Section]``), in page order.
+
+:func:`overview`, :func:`headline_tables`, :func:`per_n_limit`, :func:`data` and
+:func:`provenance`; the training diagnostics (:mod:`trafficval.report.training`) and
+the recovery of known drivers (:mod:`trafficval.report.recovery`) come between
+:func:`data` and :func:`provenance` (:func:`trafficval.report.default_sections`).
 
 References
 ----------
@@ -14,8 +19,9 @@ import numpy as np
 import pandas as pd
 
 from trafficval import __version__
-from trafficval.report import FigureItem, ReportContext, Section, TableItem, config_rows
+from trafficval.config import SpacesConfig
 from trafficval.report import figures as fg
+from trafficval.report.model import FigureItem, ReportContext, Section, TableItem, config_rows
 from trafficval.spaces import ACTION_NAMES, N_ACTIONS, SLOT_NAMES
 from trafficval.validate import COMBINED, COMBINED_BONFERRONI, DRIVER_KEYS
 
@@ -261,8 +267,6 @@ def data(ctx: ReportContext) -> list[Section]:
     steps = ctx.steps
     spaces = ctx.spaces
     if spaces is None:
-        from trafficval.config import SpacesConfig
-
         spaces = SpacesConfig()
     act = steps["action"].to_numpy(np.int64)
     shares = pd.Series(
@@ -334,28 +338,6 @@ def data(ctx: ReportContext) -> list[Section]:
             ],
         )
     ]
-
-
-def training_diagnostics(ctx: ReportContext) -> list[Section]:
-    """Reward/entropy curves saved beside the policies by the trainer.
-
-    The policy files used are listed in ``ctx.meta["inputs"]["policies"]``; the
-    section (:mod:`trafficval.report.training`) is empty when no diagnostics are
-    found beside them.
-    """
-    from trafficval.report.training import training_diagnostics as build
-
-    return build(ctx)
-
-
-def recovery(ctx: ReportContext) -> list[Section]:
-    """Extension point: recovery of the generating level when ``true_level`` is present.
-
-    To show: acceptance of the generating level (share of compared states where the
-    true level is not rejected, per n_limit) and the confusion matrix true level x
-    best-accepted level (highest p-value among the levels), from ``ctx.results``.
-    """
-    return []
 
 
 def provenance(ctx: ReportContext) -> list[Section]:

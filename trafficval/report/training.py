@@ -29,8 +29,14 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from trafficval.artifacts import atomic_path
-from trafficval.report import FigureItem, ReportContext, Section, SectionBuilder, TableItem
 from trafficval.report import figures as fg
+from trafficval.report.model import (
+    FigureItem,
+    ReportContext,
+    Section,
+    SectionBuilder,
+    TableItem,
+)
 from trafficval.rl.diagnostics import (
     UNIFORM_ENTROPY,
     TrainingDiagnostics,

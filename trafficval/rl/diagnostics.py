@@ -28,8 +28,9 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+import numba as nb
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
@@ -138,7 +139,6 @@ class TopStateTracker:
         # the per-step log: a buffer filled by one compiled call per step
         self._log = (np.empty(1 << 16, np.int64), np.empty(1 << 16, np.int64), np.empty(1 << 16))
         self._n_log = 0
-        self._log_visits: Any = None
 
     def record(
         self, states: IntArray, counts: IntArray, visits: IntArray, entropy: FloatArray
@@ -148,11 +148,7 @@ class TopStateTracker:
         update (copied)."""
         if self._n_log + states.shape[0] > self._log[0].shape[0]:
             self._flush_log()
-        if self._log_visits is None:
-            from trafficval.rl.kernels import log_visits  # numba: only when training
-
-            self._log_visits = log_visits
-        self._n_log = self._log_visits(
+        self._n_log = log_visits(
             states, counts, visits, entropy, self.cap_visits, *self._log, self._n_log
         )
 
@@ -265,7 +261,7 @@ class NeighbourCounter:
     def count(self, sim: BatchedSim) -> tuple[int, int]:
         """``(learner-occupied, occupied)`` visible neighbour slots of all learners now."""
         obs = sim.observation
-        idx = obs.index[:, : self._n]
+        idx = obs.neighbour[:, : self._n]
         visible = (idx >= 0) & (obs.gap_m[:, : self._n] <= self.sight_m)
         other = visible & (idx < self._n)
         return int(other.sum()), int(visible.sum())
@@ -347,3 +343,83 @@ __all__ = [
     "weighted_entropy",
     "write_diagnostics",
 ]
+
+
+# ---------------------------------------------------------------- compiled parts
+# what the compiled training episode (trafficval.rl.episode) computes of the above
+@nb.njit(cache=True, nogil=True)
+def log_visits(
+    states: np.ndarray,
+    counts: np.ndarray,
+    visits: np.ndarray,
+    entropy: np.ndarray,
+    cap: int,
+    out_s: np.ndarray,
+    out_k: np.ndarray,
+    out_h: np.ndarray,
+    n: int,
+) -> int:
+    """Append (state, K(s), entropy) at ``n`` for the step's states with K(s) - count < cap.
+
+    :meth:`trafficval.rl.diagnostics.TopStateTracker.record`; the caller guarantees room
+    for all of ``states``. Returns the new length.
+    """
+    for j in range(states.shape[0]):
+        st = states[j]
+        k = visits[st]
+        if k - counts[j] < cap:
+            out_s[n] = st
+            out_k[n] = k
+            out_h[n] = entropy[j]
+            n += 1
+    return n
+
+
+@nb.njit(cache=True, nogil=True)
+def add_learner_terms(
+    total: np.ndarray,
+    collision: np.ndarray,
+    speed: np.ndarray,
+    distance: np.ndarray,
+    effort: np.ndarray,
+    n_learners: int,
+    sums: np.ndarray,
+) -> None:
+    """``sums`` += the sums of the reward and its four terms over columns ``0..L-1``."""
+    for b in range(total.shape[0]):
+        for i in range(n_learners):
+            sums[0] += total[b, i]
+            sums[1] += collision[b, i]
+            sums[2] += speed[b, i]
+            sums[3] += distance[b, i]
+            sums[4] += effort[b, i]
+
+
+@nb.njit(cache=True, nogil=True)
+def visited_entropy(pi: np.ndarray, visits: np.ndarray) -> tuple[float, float]:
+    """Mean entropy (nats) of π(·|s) over the states with K(s) > 0, and its K-weighted mean.
+
+    One pass over the table (:func:`trafficval.rl.diagnostics.entropy_rows` and
+    :func:`~trafficval.rl.diagnostics.weighted_entropy` of the visited rows, 0 ln 0 = 0):
+    the trainer's per-episode diagnostics. NaN for both if nothing was visited.
+    """
+    n = 0
+    h_sum = 0.0
+    hk_sum = 0.0
+    k_sum = 0.0
+    for s in range(pi.shape[0]):
+        k = visits[s]
+        if k <= 0:
+            continue
+        h = 0.0
+        for x in range(pi.shape[1]):
+            p = pi[s, x]
+            if p > 0.0:
+                h -= p * np.log(p)
+        n += 1
+        h_sum += h
+        hk_sum += h * k
+        k_sum += k
+    if n == 0:
+        return np.nan, np.nan
+    return h_sum / n, hk_sum / k_sum

@@ -1,57 +1,64 @@
-"""One training episode as one compiled call: act, simulator step, learn, diagnostics.
+"""One training episode: the per-step loop that defines it, and the same loop compiled.
 
-A global step of the default training (12 rings x 125 vehicles, 96 learners) costs
-about 0.6 ms in its two parallel kernels (the simulator step and the learner's
-observe). Driven from Python, the same step paid another ~0.3 ms (0.89 against
-0.54 ms in ``benchmarks/train.py``): five kernel dispatches with some 80 arguments
-to unbox, the step's result objects and the loop's own slicing. :func:`run_episode` runs
-the whole episode in one compiled loop instead, calling the *same* kernels in the
-same order with the same draws as the per-step path through the public API:
+:func:`per_step_episode` is the definition: per global step, through the public API,
 
-1. the learners' states and :meth:`JaakkolaLearner.act <trafficval.rl.jaakkola.JaakkolaLearner.act>`
-   (one uniform per learner from the learner's generator, drawn by numba from the
-   same bit generator: the same values as ``rng.random(T)``);
+1. the learners' states and :meth:`JaakkolaLearner.act
+   <trafficval.rl.jaakkola.JaakkolaLearner.act>` (one uniform per learner from the
+   learner's generator);
 2. :meth:`BatchedSim.step <trafficval.sim.core.BatchedSim.step>` with the learners'
-   actions as the external ones (:func:`trafficval.sim.kernels.step`);
-3. :meth:`JaakkolaLearner.observe <trafficval.rl.jaakkola.JaakkolaLearner.observe>`
-   (:func:`trafficval.rl.kernels.observe_step` with the discounts of
-   :meth:`~trafficval.rl.jaakkola.JaakkolaConfig.gamma`, the epoch closure
-   :func:`trafficval.rl.kernels.close_epoch`);
+   actions as the external ones;
+3. :meth:`JaakkolaLearner.observe <trafficval.rl.jaakkola.JaakkolaLearner.observe>`;
 4. the diagnostics of :func:`trafficval.rl.levelk.train_level`: the visit log of
    :class:`~trafficval.rl.diagnostics.TopStateTracker`, the sums of the learners'
    reward terms, the learner-neighbour count of
    :class:`~trafficval.rl.diagnostics.NeighbourCounter` every ``neighbour_every``
    steps and, optionally, the visits of the other vehicles (the level-0 policy file).
 
-A level trained this way is bit for bit the level the per-step loop trains
-(``tests/test_episode.py`` runs both). The simulator, learner and tracker are left
-exactly as the per-step path would leave them.
+A global step of the default training (12 rings x 125 vehicles, 96 learners) costs
+about 0.6 ms in its two parallel kernels (the simulator step and the learner's
+observe); driven from Python, the same step paid another ~0.3 ms (kernel dispatches,
+result objects, the loop's own slicing). :func:`run_episode` runs the whole episode in
+one compiled call instead (:func:`_episode`), calling the *same* kernels in the same
+order with the same draws, with the simulator's and the learner's arrays handed over as
+named bundles (:meth:`BatchedSim.kernel_state
+<trafficval.sim.core.BatchedSim.kernel_state>`, :meth:`JaakkolaLearner.kernel_tables
+<trafficval.rl.jaakkola.JaakkolaLearner.kernel_tables>`). A level trained this way is
+bit for bit the level the per-step loop trains (``tests/test_episode.py`` runs both),
+and the simulator, learner and tracker are left exactly as the per-step loop leaves
+them.
 
 Caching: numba's disk cache of :func:`_episode` is keyed by this file only, not by
-the kernels it calls from :mod:`trafficval.sim.kernels` and
-:mod:`trafficval.rl.kernels`. After editing those, touch this file (or remove its
-``__pycache__``) so that it is compiled again; ``tests/test_episode.py`` fails if
-the cached episode and the per-step path disagree.
+the kernels it calls from :mod:`trafficval.sim` and :mod:`trafficval.rl`. After editing
+those, touch this file (or remove its ``__pycache__``) so that it is compiled again;
+``tests/test_episode.py`` fails if the cached episode and the per-step loop disagree.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import time
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
+from trafficval.compiled import PARALLEL_LOCK
 from trafficval.rl import kernels as rk
-from trafficval.rl.diagnostics import NeighbourCounter, TopStateTracker
+from trafficval.rl.diagnostics import (
+    NeighbourCounter,
+    TopStateTracker,
+    add_learner_terms,
+    log_visits,
+)
 from trafficval.rl.jaakkola import JaakkolaLearner
-from trafficval.sim import core
+from trafficval.rl.kernels import LearnerTables
 from trafficval.sim import kernels as sk
-from trafficval.sim.core import BatchedSim
-from trafficval.sim.reward import EFFORT
-from trafficval.spaces import N_SLOTS
+from trafficval.sim.core import BatchedSim, step_error
+from trafficval.sim.layout import SimArrays, StepBuffers, StepParams, VehicleState, empty_buffers
+from trafficval.sim.scene import Observation
+from trafficval.spaces import Quantiser
 
-__all__ = ["EpisodeCounts", "run_episode"]
+__all__ = ["EpisodeCounts", "EpisodeLog", "per_step_episode", "run_episode"]
 
 
 class EpisodeCounts:
@@ -62,149 +69,170 @@ class EpisodeCounts:
         self.neighbours = np.zeros(2, dtype=np.int64)  # learner-occupied, occupied slots
 
 
+def per_step_episode(
+    sim: BatchedSim,
+    learner: JaakkolaLearner,
+    rng: np.random.Generator,
+    n_steps: int,
+    *,
+    tracker: TopStateTracker,
+    neighbours: NeighbourCounter,
+    neighbour_every: int,
+    counts: EpisodeCounts,
+    others: NDArray[np.int64] | None = None,
+    clock: dict[str, float] | None = None,
+) -> None:
+    """``n_steps`` global steps of training, one Python iteration each: the definition.
+
+    The learners are ``sim``'s first L columns (all external); see :func:`run_episode`
+    for the arguments. ``clock``, if given, accumulates the seconds spent in ``"act"``,
+    ``"step"``, ``"observe"`` and ``"diagnostics"`` (``benchmarks/train.py``).
+    """
+    cols = sim.external_columns
+    if cols is None or cols.shape[1] == 0:
+        raise ValueError("an episode needs the same number (>= 1) of learners in every ring")
+    B, L = cols.shape
+    times = np.zeros(4)
+    for j in range(n_steps):
+        t0 = time.perf_counter()
+        s = np.take_along_axis(sim.observation.states, cols, axis=1).reshape(-1)
+        a = learner.act(s, rng)
+        t1 = time.perf_counter()
+        res = sim.step(external=a.reshape(B, L))
+        t2 = time.perf_counter()
+        learner.observe(s, a, np.take_along_axis(res.reward, cols, axis=1).reshape(-1))
+        t3 = time.perf_counter()
+        us, cnt, h = learner.last_visited
+        tracker.record(us, cnt, learner.visits, h)
+        tm = res.terms
+        add_learner_terms(tm.total, tm.collision, tm.speed, tm.distance, tm.effort, L, counts.sums)
+        if j % neighbour_every == 0:
+            counts.neighbours += neighbours.count(sim)
+        if others is not None:
+            others += np.bincount(res.states[~sim.external], minlength=others.size)
+        times += (t1 - t0, t2 - t1, t3 - t2, time.perf_counter() - t3)
+    if clock is not None:
+        for name, dt in zip(("act", "step", "observe", "diagnostics"), times, strict=True):
+            clock[name] = clock.get(name, 0.0) + float(dt)
+
+
+class EpisodeLog(NamedTuple):
+    """What the compiled episode writes besides the tables (all updated in place).
+
+    The tracker's visit-log buffers; ``others`` (S,) the other vehicles' state visits
+    (empty: not counted); the reward-term ``sums`` and ``neighbours`` counts of
+    :class:`EpisodeCounts`; ``counters`` = [t, epoch, first live epoch, visit-log length,
+    distinct states of the last step, simulator steps done]; ``G`` = [Π γ of the
+    current epoch].
+    """
+
+    visit_states: NDArray[np.int64]
+    visit_counts: NDArray[np.int64]
+    visit_entropy: NDArray[np.float64]
+    others: NDArray[np.int64]
+    sums: NDArray[np.float64]
+    neighbours: NDArray[np.int64]
+    counters: NDArray[np.int64]
+    G: NDArray[np.float64]
+
+
 @nb.njit(cache=True, nogil=True)
 def _episode(
     n_steps: int,
     neighbour_every: int,
     sight_m: float,
-    lrng: np.random.Generator,
-    given: np.ndarray,
-    ext_cols: np.ndarray,
-    external: np.ndarray,
-    assignment: np.ndarray,
-    kinds: np.ndarray,
-    slots: np.ndarray,
-    tables: np.ndarray,
-    cdfs: np.ndarray,
-    normals: Any,
-    uniforms: Any,
-    n_lanes: int,
-    with_lane_position: bool,
-    fp: np.ndarray,
-    effort: np.ndarray,
-    order: np.ndarray,
-    fouts: np.ndarray,
-    iouts: np.ndarray,
-    bouts: np.ndarray,
-    vbars: np.ndarray,
-    sints: np.ndarray,
-    sflts: np.ndarray,
-    rsum: np.ndarray,
-    gammas: np.ndarray,
-    theta: float,
-    scal: np.ndarray,
-    ints: np.ndarray,
-    W: np.ndarray,
-    eps: float,
-    tol: float,
-    val: np.ndarray,
-    bh: np.ndarray,
-    k: np.ndarray,
-    pi: np.ndarray,
-    legal: np.ndarray,
-    ep: np.ndarray,
-    P: np.ndarray,
-    M: np.ndarray,
-    avg_sum: np.ndarray,
-    avg_n: np.ndarray,
-    last_s: np.ndarray,
-    last_c: np.ndarray,
-    last_h: np.ndarray,
     cap_visits: int,
-    log_s: np.ndarray,
-    log_k: np.ndarray,
-    log_h: np.ndarray,
-    others: np.ndarray,
-    sums: np.ndarray,
-    neighbours: np.ndarray,
+    theta: float,
+    lrng: np.random.Generator,
+    gammas: np.ndarray,
+    sim: SimArrays,
+    p: StepParams,
+    qt: Quantiser,
+    out0: StepBuffers,
+    scene0: Observation,
+    out1: StepBuffers,
+    scene1: Observation,
+    lt: LearnerTables,
+    log: EpisodeLog,
 ) -> int:
-    """``n_steps`` global steps; 0, or the code of the first invalid step: the
-    simulator step's (> 0) or the learner's (< 0, as
-    :func:`trafficval.rl.kernels.observe_step`). Nothing of that step is applied,
-    except a simulator step the learner refused. The state before the episode is in
-    slot 1 of the double buffers ``fouts`` ... ``sflts`` (positions, speeds, lanes,
-    states); step j writes slot ``j % 2`` from slot ``(j + 1) % 2``. ``scal`` = [G],
-    ``ints`` = [t, epoch, first live epoch, visit-log length, distinct states of the
-    last step, simulator steps done]: the learner's scalars and the counts, updated in
-    place."""
+    """``n_steps`` global steps of :func:`per_step_episode`; 0, or the code of the first
+    invalid step: the simulator step's (> 0) or the learner's (< 0, as
+    :func:`trafficval.rl.kernels.observe_step`). Nothing of that step is applied, except
+    a simulator step the learner refused. The state before the episode is in
+    ``out1``/``scene1`` (positions, speeds, lanes, states); even steps write ``out0``
+    from ``out1``, odd steps the other way round."""
+    ext_cols = sim.ext_cols
     B, L = ext_cols.shape
     T = B * L
-    A = pi.shape[1]
+    A = lt.pi.shape[1]
+    counters, scal = log.counters, log.G
     s = np.empty(T, np.int64)
     a = np.empty(T, np.int64)
     r = np.empty(T)
     u = np.empty(T)
     ext = np.empty((B, L), np.int64)
     for j in range(n_steps):
-        cur, prev = j % 2, (j + 1) % 2
-        states0 = iouts[prev, sk.I_STATE]
+        if j % 2 == 0:
+            cur, cur_scene, prev, prev_scene = out0, scene0, out1, scene1
+        else:
+            cur, cur_scene, prev, prev_scene = out1, scene1, out0, scene0
+        states0 = prev_scene.states
         # 1. the learners act (JaakkolaLearner.act)
         for b in range(B):
             for i in range(L):
                 s[b * L + i] = states0[b, ext_cols[b, i]]
         for i in range(T):
             u[i] = lrng.random()
-        if rk.sample_actions(pi, s, u, a) >= 0:
+        if rk.sample_actions(lt.pi, s, u, a) >= 0:
             return -1  # observe's code for a state outside the table
         for b in range(B):
             for i in range(L):
                 ext[b, i] = a[b * L + i]
         # 2. the simulator step (BatchedSim.step)
-        fout, iout = fouts[cur], iouts[cur]
-        status = sk.step(
-            given, ext, ext_cols, external, assignment, kinds, slots, tables, cdfs, states0,
-            normals, uniforms, fouts[prev, sk.O_Y], fouts[prev, sk.O_V],
-            iouts[prev, sk.I_LANE], n_lanes, with_lane_position, fp, effort, fout, iout,
-            bouts[cur], vbars[cur], sints[cur], sflts[cur], order,
-        )  # fmt: skip
+        start = VehicleState(prev.y_m, prev.v_mps, prev.lane, states0)
+        status = sk.step(sim.no_actions, ext, sim, start, p, qt, cur, cur_scene)
         if status:
             return status
-        ints[5] += 1
-        total = fout[sk.O_TOTAL]
+        counters[5] += 1
+        total = cur.total
         for b in range(B):
             for i in range(L):
                 r[b * L + i] = total[b, ext_cols[b, i]]
         # 3. the learner learns (JaakkolaLearner.observe)
-        t = ints[0] + 1
+        t = counters[0] + 1
         gamma = gammas[j]
         G = scal[0]
-        n = rk.observe_step(
-            s, a, r, rsum, gamma, G, W, ints[1], eps, tol, val, bh, k, pi, legal, ep, P, M,
-            avg_sum, avg_n, last_s, last_c, last_h,
-        )  # fmt: skip
+        n = rk.observe_step(s, a, r, gamma, G, counters[1], lt)
         if n < 0:
             return n
-        ints[0] = t
-        ints[4] = n
+        counters[0] = t
+        counters[4] = n
         G = G * gamma
         if G < theta:  # JaakkolaLearner._close_epoch (room reserved by the caller)
-            ints[2] = rk.close_epoch(P, M, W, G, ints[2], ints[1])
-            ints[1] += 1
+            counters[2] = rk.close_epoch(lt.P, lt.M, lt.W, G, counters[2], counters[1])
+            counters[1] += 1
             G = 1.0
         scal[0] = G
-        # 4. diagnostics (train_level's loop)
-        ints[3] = rk.log_visits(
-            last_s[:n], last_c[:n], k[:, A], last_h[:n], cap_visits, log_s, log_k, log_h,
-            ints[3],
+        # 4. diagnostics (TopStateTracker.record, the term sums, NeighbourCounter.count)
+        counters[3] = log_visits(
+            lt.last_s[:n], lt.last_c[:n], lt.k[:, A], lt.last_h[:n], cap_visits,
+            log.visit_states, log.visit_counts, log.visit_entropy, counters[3],
         )  # fmt: skip
-        rk.add_learner_terms(
-            total, fout[sk.O_COLLISION], fout[sk.O_SPEED], fout[sk.O_DISTANCE],
-            fout[sk.O_EFFORT], L, sums,
-        )  # fmt: skip
-        if j % neighbour_every == 0:  # NeighbourCounter.count on the new scene
-            idx, gap = sints[cur, sk.S_INDEX], sflts[cur, sk.S_GAP]
+        add_learner_terms(total, cur.collision, cur.speed, cur.distance, cur.effort, L, log.sums)
+        if j % neighbour_every == 0:  # on the new scene
+            idx, gap = cur_scene.neighbour, cur_scene.gap_m
             for b in range(B):
                 for i in range(L):
                     for q in range(idx.shape[2]):
                         if idx[b, i, q] >= 0 and gap[b, i, q] <= sight_m:
-                            neighbours[1] += 1
+                            log.neighbours[1] += 1
                             if idx[b, i, q] < L:
-                                neighbours[0] += 1
-        if others.shape[0] > 0:  # the other vehicles' states before the step
+                                log.neighbours[0] += 1
+        if log.others.shape[0] > 0:  # the other vehicles' states before the step
             for b in range(B):
                 for i in range(states0.shape[1]):
-                    if not external[b, i]:
-                        others[states0[b, i]] += 1
+                    if not sim.external[b, i]:
+                        log.others[states0[b, i]] += 1
     return 0
 
 
@@ -233,58 +261,43 @@ def run_episode(
     ValueError
         As :meth:`BatchedSim.step` or :meth:`JaakkolaLearner.observe` would for the
         first invalid step. The steps before it are applied; if the learner refused
-        a step, the simulator has done it (as in the per-step path).
+        a step, the simulator has done it (as in the per-step loop).
     """
-    cols = sim._ext_cols
+    cols = sim.external_columns
     if cols is None or cols.shape[1] == 0:
         raise ValueError("run_episode needs the same number (>= 1) of learners in every ring")
     if cols.size != learner.n_traces:
         raise ValueError(f"{cols.size} learners in the simulator, {learner.n_traces} traces")
-    if not sim._drivers_compiled:
-        raise ValueError("run_episode needs drivers the compiled step runs (level 0, policies)")
-    B, N = sim.n_envs, sim.n_vehicles
-    fouts = np.empty((2, sk.N_FOUT, B, N))
-    iouts = np.empty((2, sk.N_IOUT, B, N), np.int64)
-    bouts = np.empty((2, sk.N_BOUT, B, N), np.bool_)
-    vbars = np.empty((2, B))
-    sints = np.empty((2, 3, B, N, N_SLOTS), np.int64)
-    sflts = np.empty((2, 2, B, N, N_SLOTS))
-    fouts[1, sk.O_Y], fouts[1, sk.O_V] = sim.y, sim.v
-    iouts[1, sk.I_LANE], iouts[1, sk.I_STATE] = sim.lane, sim.observation.states
-    lt = learner.tables_for_episode(n_steps)
-    log, n_log = tracker.log_room(n_steps * learner.n_traces)
-    scal = np.array([lt["G"]])
-    ints = np.array([learner.t, lt["epoch"], lt["lo"], n_log, 0, 0], dtype=np.int64)
-    # the discounts of the episode's steps, from the learner's own schedule
-    t0 = learner.t
-    gammas = np.array([learner._gamma(t) for t in range(t0 + 1, t0 + n_steps + 1)])
-    kinds, slots, tables, cdfs = sim._compiled
-    normals, uniforms = sim._brng.compiled
-    others_arr = others if others is not None else np.zeros(0, dtype=np.int64)
-    with sk.PARALLEL_LOCK:
+    state = sim.kernel_state()
+    out0, scene0 = empty_buffers(sim.n_envs, sim.n_vehicles)
+    out1, scene1 = empty_buffers(sim.n_envs, sim.n_vehicles)
+    out1.y_m[:], out1.v_mps[:], out1.lane[:] = sim.y, sim.v, sim.lane
+    scene1.states[:] = sim.observation.states
+    lt = learner.kernel_tables(room_steps=n_steps)
+    G, epoch, lo = learner.epoch_scalars
+    (log_s, log_k, log_h), n_log = tracker.log_room(n_steps * learner.n_traces)
+    log = EpisodeLog(
+        visit_states=log_s, visit_counts=log_k, visit_entropy=log_h,
+        others=others if others is not None else np.zeros(0, dtype=np.int64),
+        sums=counts.sums, neighbours=counts.neighbours,
+        counters=np.array([learner.t, epoch, lo, n_log, 0, 0], dtype=np.int64),
+        G=np.array([G]),
+    )  # fmt: skip
+    with PARALLEL_LOCK:
         status = _episode(
-            n_steps, neighbour_every, neighbours.sight_m, rng, sim._given, cols,
-            sim.external, sim.assignment, kinds, slots, tables, cdfs, normals, uniforms,
-            sim.sim.n_lanes, sim.spaces.lane_position, sim._fp, EFFORT, sim._lane_order,
-            fouts, iouts, bouts, vbars, sints, sflts, lt["rsum"], gammas,
-            learner.rebase_threshold, scal, ints, lt["W"],
-            lt["eps"], lt["tol"], lt["val"], lt["bh"], lt["k"], lt["pi"], lt["legal"],
-            lt["ep"], lt["P"], lt["M"], lt["avg_sum"], lt["avg_n"], lt["last_s"],
-            lt["last_c"], lt["last_h"], tracker.cap_visits, *log, others_arr, counts.sums,
-            counts.neighbours,
+            n_steps, neighbour_every, neighbours.sight_m, tracker.cap_visits,
+            learner.rebase_threshold, rng, learner.discounts(n_steps), state, sim.params,
+            sim.quantiser, out0, scene0, out1, scene1, lt, log,
         )  # fmt: skip
-    done = int(ints[5])  # simulator steps applied, whatever happened after them
-    learner.after_episode(t=int(ints[0]), G=float(scal[0]), epoch=int(ints[1]),
-                          lo=int(ints[2]), n_last=int(ints[4]))  # fmt: skip
-    tracker.set_log_length(int(ints[3]))
+    c = log.counters
+    done = int(c[5])  # simulator steps applied, whatever happened after them
+    learner.after_episode(t=int(c[0]), G=float(log.G[0]), epoch=int(c[1]), lo=int(c[2]),
+                          n_last=int(c[4]))  # fmt: skip
+    tracker.set_log_length(int(c[3]))
     if done:
-        last = (done - 1) % 2
-        sim.y, sim.v, sim.lane = fouts[last, sk.O_Y], fouts[last, sk.O_V], iouts[last, sk.I_LANE]
-        sim.observation = core._observation(
-            sints[last], sflts[last], iouts[last, sk.I_LANE_POS], iouts[last, sk.I_STATE]
-        )
-        sim.t += done
+        last, last_scene = (out0, scene0) if (done - 1) % 2 == 0 else (out1, scene1)
+        sim.adopt(last.y_m, last.v_mps, last.lane, last_scene, steps=done)
     if status > 0:
-        raise core.step_error(int(status))
+        raise step_error(int(status))
     if status < 0:
-        raise learner._observe_error(int(status))
+        raise learner.observe_error(int(status))

@@ -14,7 +14,8 @@ discount::
 
 for every pair and state (unvisited pairs decay β by γ_t and still collect β·(R_t − R)); then
 π(a|s) ← (1 − ε)·π(a|s) + ε·π¹(a|s) with π¹ greedy in Q(s,·). γ starts in (0, 1) and is
-scheduled to converge to 1; 0 ≤ ε ≤ 1.
+scheduled to converge to 1; 0 ≤ ε ≤ 1. γ0, the schedule, ε and the tie tolerance are the
+``[learner]`` settings, :class:`trafficval.config.LearnerConfig`.
 
 Semantics implemented here: several traces, one shared table
 ------------------------------------------------------------
@@ -93,15 +94,18 @@ References
 
 from __future__ import annotations
 
-import math
 import mmap
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["JaakkolaConfig", "JaakkolaLearner"]
+from trafficval.compiled import PARALLEL_LOCK
+from trafficval.config import LearnerConfig
+from trafficval.rl import kernels
+from trafficval.rl.kernels import LearnerTables
+
+__all__ = ["JaakkolaLearner"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -109,83 +113,6 @@ IntArray = NDArray[np.int64]
 
 def _is_real(x: object) -> bool:
     return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
-
-
-@dataclass(frozen=True)
-class JaakkolaConfig:
-    r"""Hyper-parameters of the Jaakkola learner.
-
-    Parameters
-    ----------
-    gamma0 : float, default 0.9
-        Initial discount γ_1, in (0, 1). A decision step is 1 s, so 1/(1 − γ0) = 10 steps is an
-        initial credit horizon of about 10 s: long enough to connect an action with the gap and
-        speed changes it causes (a closing gap, a lane change completing, a collision a few
-        seconds later), short enough that the early, noisy average reward R does not dominate
-        the returns.
-    gamma_tau_steps : float, default 10_000
-        Time constant τ (in global steps) of the schedule
-
-            γ_t = 1 − (1 − γ0) · τ / (τ + t − 1),   t = 1, 2, …
-
-        so γ_1 = γ0 and γ_t → 1 as t → ∞ (the method requires γ to converge to 1, so that Q
-        becomes the undiscounted, average-reward-relative value). With the defaults γ is 0.95 at
-        t = 10^4, 0.991 at 10^5 and 0.999 at 10^6: training runs of 10^5–10^6 global steps end
-        with a horizon of 100–1,000 s, far beyond the interactions that matter in traffic,
-        while the discount has changed slowly enough for Q (an average over all visits) to
-        follow. ``math.inf`` gives a constant γ = γ0 (not the method; useful for analysis).
-    epsilon : float, default 0.02
-        Policy step ε in [0, 1]: at every visit π(·|s) moves a fraction ε toward the greedy
-        policy in Q(s,·). A state visited n times has moved 1 − (1 − ε)^n of the way: with
-        0.02, about 33 % after 20 visits, 87 % after 100, 98 % after 200. The method needs the
-        policy to change slowly relative to the Q estimates (Q(s,a) averages the returns of all
-        K(s,a) visits, noise ~ 1/√K), so that a few lucky returns do not make π deterministic
-        at a state; yet fast enough that frequently visited traffic states (thousands of
-        visits in a run) do converge. Values of 0.01–0.05 trade these; 0 freezes π (policy
-        evaluation only), 1 makes π greedy at once.
-    tie_tolerance : float, default 1e-12
-        Actions whose Q(s,a) is within ``tie_tolerance · max(1, |max_a Q(s,a)|)`` of the maximum
-        share the greedy mass equally. Relative above 1 so that the tolerance stays meaningful
-        for large rewards (the collision weight is 1000); tiny, so that only numerically equal
-        values (e.g. never-tried actions, Q exactly 0) tie. Must be ≥ 0 and finite.
-
-    Raises
-    ------
-    ValueError
-        If a setting is out of range; the message names the setting (``learner.<name>``).
-
-    References
-    ----------
-    .. [1] T. Jaakkola, S. P. Singh and M. I. Jordan, "Reinforcement learning algorithm for
-       partially observable Markov decision problems", NIPS 7, 1995, pp. 345-352.
-    """
-
-    gamma0: float = 0.9
-    gamma_tau_steps: float = 10_000.0
-    epsilon: float = 0.02
-    tie_tolerance: float = 1e-12
-
-    def __post_init__(self) -> None:
-        if not _is_real(self.gamma0) or not 0.0 < float(self.gamma0) < 1.0:
-            raise ValueError(f"learner.gamma0 must be in (0, 1), got {self.gamma0!r}")
-        tau = self.gamma_tau_steps
-        if not _is_real(tau) or math.isnan(float(tau)) or not float(tau) > 0.0:
-            raise ValueError(
-                f"learner.gamma_tau_steps must be > 0 (math.inf for a constant discount), "
-                f"got {tau!r}"
-            )
-        if not _is_real(self.epsilon) or not 0.0 <= float(self.epsilon) <= 1.0:
-            raise ValueError(f"learner.epsilon must be in [0, 1], got {self.epsilon!r}")
-        tol = self.tie_tolerance
-        if not _is_real(tol) or not math.isfinite(float(tol)) or float(tol) < 0.0:
-            raise ValueError(f"learner.tie_tolerance must be finite and >= 0, got {tol!r}")
-
-    def gamma(self, t: int) -> float:
-        """Discount γ_t of global step ``t`` (1-based): 1 − (1 − γ0)·τ/(τ + t − 1)."""
-        tau = float(self.gamma_tau_steps)
-        if math.isinf(tau):
-            return float(self.gamma0)
-        return 1.0 - (1.0 - float(self.gamma0)) * tau / (tau + (t - 1))
 
 
 HUGE_PAGE_MIN_BYTES = 4 * 2**20
@@ -235,8 +162,8 @@ class JaakkolaLearner:
         Number of actions |A| (≥ 1).
     n_traces : int
         Number B of parallel traces (environments, one learner vehicle each), ≥ 1.
-    config : JaakkolaConfig, optional
-        Hyper-parameters; defaults to ``JaakkolaConfig()``.
+    config : trafficval.config.LearnerConfig, optional
+        Hyper-parameters (the ``[learner]`` settings); defaults to ``LearnerConfig()``.
     rebase_threshold : float, default 0.5
         Numerical setting, no effect on the semantics: an epoch of the lazy bookkeeping is
         closed when the within-epoch product of discounts drops below it, in (0, 1). Smaller
@@ -287,7 +214,7 @@ class JaakkolaLearner:
         n_states: int,
         n_actions: int,
         n_traces: int,
-        config: JaakkolaConfig | None = None,
+        config: LearnerConfig | None = None,
         *,
         rebase_threshold: float = 0.5,
         legal: ArrayLike | None = None,
@@ -297,14 +224,9 @@ class JaakkolaLearner:
                 raise ValueError(f"{name} must be an integer >= 1, got {val!r}")
         if not _is_real(rebase_threshold) or not 0.0 < float(rebase_threshold) < 1.0:
             raise ValueError(f"rebase_threshold must be in (0, 1), got {rebase_threshold!r}")
-        from trafficval.compiled import PARALLEL_LOCK
-        from trafficval.rl import kernels  # numba: imported by learners, not by configs
-
-        self._kernels = kernels
-        self._lock = PARALLEL_LOCK
-        self.config = config if config is not None else JaakkolaConfig()
-        if not isinstance(self.config, JaakkolaConfig):
-            raise TypeError(f"config must be a JaakkolaConfig, got {type(self.config).__name__}")
+        self.config = config if config is not None else LearnerConfig()
+        if not isinstance(self.config, LearnerConfig):
+            raise TypeError(f"config must be a LearnerConfig, got {type(self.config).__name__}")
         self.n_states = int(n_states)
         self.n_actions = int(n_actions)
         self.n_traces = int(n_traces)
@@ -370,10 +292,7 @@ class JaakkolaLearner:
             return np.zeros(0, dtype=np.int64)
         u = rng.random(s.size)
         out = np.empty(s.size, dtype=np.int64)
-        if (
-            self._kernels.sample_actions(self._pi, np.ascontiguousarray(s, dtype=np.int64), u, out)
-            >= 0
-        ):
+        if kernels.sample_actions(self._pi, np.ascontiguousarray(s, dtype=np.int64), u, out) >= 0:
             raise ValueError(
                 f"states must be in [0, {self.n_states}), got values in [{s.min()}, {s.max()}]"
             )
@@ -399,7 +318,7 @@ class JaakkolaLearner:
         """Record the end of the current epoch (g = G, w = W) and start a new one."""
         self._room_for_epochs(self._e + 2)
         # Epochs whose P underflowed to 0 are frozen (P is nondecreasing in the epoch index).
-        self._lo = self._kernels.close_epoch(self._P, self._M, self._W, self._G, self._lo, self._e)
+        self._lo = kernels.close_epoch(self._P, self._M, self._W, self._G, self._lo, self._e)
         self._e += 1
         self._G = 1.0
 
@@ -432,16 +351,14 @@ class JaakkolaLearner:
         # which checks the ranges and the rewards before it changes anything
         t = self._t + 1
         gamma = self._gamma(t)
-        with self._lock:
-            n = self._kernels.observe_step(
+        with PARALLEL_LOCK:
+            n = kernels.observe_step(
                 s if s.dtype == np.int64 else s.astype(np.int64),
                 a if a.dtype == np.int64 else a.astype(np.int64),
-                r, self._rsum_n, gamma, self._G, self._W, self._e, self._eps, self._tol,
-                self._val, self._bh, self._k, self._pi, self._legal, self._ep, self._P, self._M,
-                self._avg_sum, self._avg_n, self._last_s, self._last_c, self._last_h,
+                r, gamma, self._G, self._e, self.kernel_tables(),
             )  # fmt: skip
         if n < 0:
-            raise self._observe_error(n, s, a)
+            raise self.observe_error(n, s, a)
         self._n_last = n
         G1 = self._G * gamma
         self._G = G1
@@ -450,10 +367,10 @@ class JaakkolaLearner:
         if G1 < self.rebase_threshold:
             self._close_epoch()
 
-    def _observe_error(
+    def observe_error(
         self, code: int, states: IntArray | None = None, actions: IntArray | None = None
     ) -> ValueError:
-        """The error of a negative code of the observe kernel (with the offending
+        """The error of a negative code of the compiled observe step (with the offending
         values' range where the arrays are at hand)."""
         if code == -3:
             return ValueError("rewards must be finite")
@@ -462,19 +379,31 @@ class JaakkolaLearner:
         got = f", got values in [{x.min()}, {x.max()}]" if x is not None else ""
         return ValueError(f"{name} must be in [0, {n}){got}")
 
-    def tables_for_episode(self, n_steps: int) -> dict[str, Any]:
-        """The live tables and scalars, for a compiled loop of up to ``n_steps`` steps
-        (:func:`trafficval.rl.episode.run_episode`), with room for an epoch closure
-        per step; :meth:`after_episode` takes the scalars back."""
-        self._room_for_epochs(self._e + int(n_steps) + 2)
-        return {
-            "G": self._G, "epoch": self._e, "lo": self._lo, "rsum": self._rsum_n,
-            "W": self._W, "eps": self._eps, "tol": self._tol, "val": self._val,
-            "bh": self._bh, "k": self._k, "pi": self._pi, "legal": self._legal,
-            "ep": self._ep, "P": self._P, "M": self._M, "avg_sum": self._avg_sum,
-            "avg_n": self._avg_n, "last_s": self._last_s, "last_c": self._last_c,
-            "last_h": self._last_h,
-        }  # fmt: skip
+    # ---------------------------------------------------------------- compiled loops
+    def kernel_tables(self, room_steps: int = 0) -> LearnerTables:
+        """The live tables for the compiled observe step
+        (:func:`trafficval.rl.kernels.observe_step`), with room for an epoch closure per
+        step of a compiled loop of up to ``room_steps`` steps
+        (:func:`trafficval.rl.episode.run_episode`); :meth:`after_episode` takes the
+        loop's scalars back. The arrays are the learner's own, changed in place."""
+        if room_steps:
+            self._room_for_epochs(self._e + int(room_steps) + 2)
+        return LearnerTables(
+            rsum=self._rsum_n, W=self._W, val=self._val, bh=self._bh, k=self._k, pi=self._pi,
+            legal=self._legal, ep=self._ep, P=self._P, M=self._M, avg_sum=self._avg_sum,
+            avg_n=self._avg_n, last_s=self._last_s, last_c=self._last_c, last_h=self._last_h,
+            eps=self._eps, tol=self._tol,
+        )  # fmt: skip
+
+    @property
+    def epoch_scalars(self) -> tuple[float, int, int]:
+        """``(G, epoch, first live epoch)``: the lazy update's scalars (module docstring)."""
+        return self._G, self._e, self._lo
+
+    def discounts(self, n_steps: int) -> FloatArray:
+        """γ_t of the next ``n_steps`` global steps, from the configured schedule."""
+        t0 = self._t
+        return np.array([self._gamma(t) for t in range(t0 + 1, t0 + int(n_steps) + 1)])
 
     def after_episode(self, *, t: int, G: float, epoch: int, lo: int, n_last: int) -> None:
         """The scalars after a compiled loop changed the tables in place."""

@@ -11,8 +11,37 @@ current epoch); the results agree with the literal dense update to rounding
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba as nb
 import numpy as np
+
+
+class LearnerTables(NamedTuple):
+    """The learner's live tables and fixed numbers, as :func:`observe_step` reads them
+    (:meth:`JaakkolaLearner.kernel_tables <trafficval.rl.jaakkola.JaakkolaLearner.kernel_tables>`).
+
+    The arrays are the learner's own and are updated in place; ``P`` and ``M`` grow (and
+    the averaging tables appear), so a bundle is taken afresh before each use.
+    """
+
+    rsum: np.ndarray  # [Σ r, n]
+    W: np.ndarray  # (B,) Σ G·δ_b of the current epoch
+    val: np.ndarray  # (S, A+1) q̂ and v̂
+    bh: np.ndarray  # (S, A+1, B) scaled traces
+    k: np.ndarray  # (S, A+1) visit counts
+    pi: np.ndarray  # (S, A)
+    legal: np.ndarray  # (S, A)
+    ep: np.ndarray  # (S,) epoch of the last touch
+    P: np.ndarray  # epoch transfer factors
+    M: np.ndarray
+    avg_sum: np.ndarray  # (S, A) or empty: count·π of the acting policy
+    avg_n: np.ndarray
+    last_s: np.ndarray  # (B,) the last step's distinct states, counts, entropies
+    last_c: np.ndarray
+    last_h: np.ndarray
+    eps: float
+    tol: float
 
 
 @nb.njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc", "nsz", "arcp", "contract"})
@@ -20,42 +49,34 @@ def observe_step(
     s: np.ndarray,
     a: np.ndarray,
     r: np.ndarray,
-    rsum: np.ndarray,
     gamma: float,
     G: float,
-    W: np.ndarray,
     epoch: int,
-    eps: float,
-    tol: float,
-    val: np.ndarray,
-    bh: np.ndarray,
-    k: np.ndarray,
-    pi: np.ndarray,
-    legal: np.ndarray,
-    ep: np.ndarray,
-    P: np.ndarray,
-    M: np.ndarray,
-    avg_sum: np.ndarray,
-    avg_n: np.ndarray,
-    out_states: np.ndarray,
-    out_counts: np.ndarray,
-    out_entropy: np.ndarray,
+    tables: LearnerTables,
 ) -> int:
     """One global step for B traces, in place on the learner's tables.
 
-    ``s``, ``a``, ``r``: per trace state, action and reward; ``rsum`` = [Σ r, n] of all
-    rewards so far, updated here (step 1: R = Σ r / n after this step's rewards, and
-    δ_b = r_b - R). Nothing is changed, and a negative code returned, if a state is
-    outside the table (-1), an action outside [0, A) (-2) or a reward not finite (-3).
-    ``G``, ``W``: the
-    current epoch's Π γ and Σ G·δ_b *before* this step; ``val`` (S, A+1) q̂ and v̂,
-    ``bh`` (S, A+1, B) scaled traces, ``k`` (S, A+1) counts, ``pi`` (S, A), ``legal``
-    (S, A), ``ep`` (S,) epoch of the last touch, ``P``/``M`` the epoch transfer factors.
-    ``avg_sum`` (S, A) / ``avg_n`` (S,), unless empty, collect count·π(·|s) of the policy
-    the traces acted by (π before this update). Returns the number U of distinct
-    states, written sorted to ``out_states[:U]`` with their counts in this step and the
-    entropy (nats) of π(·|s) after the update.
+    ``s``, ``a``, ``r``: per trace state, action and reward; ``gamma`` the discount of
+    this step; ``G``, ``epoch``: the current epoch's Π γ *before* this step and its index;
+    ``tables`` the learner's (:class:`LearnerTables`): ``rsum`` = [Σ r, n] of all rewards
+    so far, updated here (step 1: R = Σ r / n after this step's rewards, and δ_b = r_b -
+    R); ``W`` the epoch's Σ G·δ_b before this step; ``val`` (S, A+1) q̂ and v̂, ``bh`` (S,
+    A+1, B) scaled traces, ``k`` (S, A+1) counts, ``pi`` (S, A), ``legal`` (S, A), ``ep``
+    (S,) epoch of the last touch, ``P``/``M`` the epoch transfer factors. ``avg_sum`` (S,
+    A) / ``avg_n`` (S,), unless empty, collect count·π(·|s) of the policy
+    the traces acted by (π before this update). Nothing is changed, and a negative code
+    returned, if a state is outside the table (-1), an action outside [0, A) (-2) or a
+    reward not finite (-3). Otherwise returns the number U of distinct
+    states, written sorted to ``last_s[:U]`` with their counts in this step (``last_c``)
+    and the entropy (nats) of π(·|s) after the update (``last_h``).
     """
+    # the tables as local arrays: numba's parallel loops lose stores made through a
+    # named tuple's field inside the loop body
+    rsum, W, val, bh, k, pi = tables.rsum, tables.W, tables.val, tables.bh, tables.k, tables.pi
+    legal, ep, P, M = tables.legal, tables.ep, tables.P, tables.M
+    avg_sum, avg_n = tables.avg_sum, tables.avg_n
+    out_states, out_counts, out_entropy = tables.last_s, tables.last_c, tables.last_h
+    eps, tol = tables.eps, tables.tol
     B = s.shape[0]
     S, A = pi.shape
     A1 = A + 1
@@ -220,81 +241,3 @@ def sample_actions(pi: np.ndarray, s: np.ndarray, u: np.ndarray, out: np.ndarray
                 n += 1
         out[i] = n
     return -1
-
-
-@nb.njit(cache=True, nogil=True)
-def log_visits(
-    states: np.ndarray,
-    counts: np.ndarray,
-    visits: np.ndarray,
-    entropy: np.ndarray,
-    cap: int,
-    out_s: np.ndarray,
-    out_k: np.ndarray,
-    out_h: np.ndarray,
-    n: int,
-) -> int:
-    """Append (state, K(s), entropy) at ``n`` for the step's states with K(s) - count < cap.
-
-    :meth:`trafficval.rl.diagnostics.TopStateTracker.record`; the caller guarantees room
-    for all of ``states``. Returns the new length.
-    """
-    for j in range(states.shape[0]):
-        st = states[j]
-        k = visits[st]
-        if k - counts[j] < cap:
-            out_s[n] = st
-            out_k[n] = k
-            out_h[n] = entropy[j]
-            n += 1
-    return n
-
-
-@nb.njit(cache=True, nogil=True)
-def add_learner_terms(
-    total: np.ndarray,
-    collision: np.ndarray,
-    speed: np.ndarray,
-    distance: np.ndarray,
-    effort: np.ndarray,
-    n_learners: int,
-    sums: np.ndarray,
-) -> None:
-    """``sums`` += the sums of the reward and its four terms over columns ``0..L-1``."""
-    for b in range(total.shape[0]):
-        for i in range(n_learners):
-            sums[0] += total[b, i]
-            sums[1] += collision[b, i]
-            sums[2] += speed[b, i]
-            sums[3] += distance[b, i]
-            sums[4] += effort[b, i]
-
-
-@nb.njit(cache=True, nogil=True)
-def visited_entropy(pi: np.ndarray, visits: np.ndarray) -> tuple[float, float]:
-    """Mean entropy (nats) of π(·|s) over the states with K(s) > 0, and its K-weighted mean.
-
-    One pass over the table (:func:`trafficval.rl.diagnostics.entropy_rows` and
-    :func:`~trafficval.rl.diagnostics.weighted_entropy` of the visited rows, 0 ln 0 = 0):
-    the trainer's per-episode diagnostics. NaN for both if nothing was visited.
-    """
-    n = 0
-    h_sum = 0.0
-    hk_sum = 0.0
-    k_sum = 0.0
-    for s in range(pi.shape[0]):
-        k = visits[s]
-        if k <= 0:
-            continue
-        h = 0.0
-        for x in range(pi.shape[1]):
-            p = pi[s, x]
-            if p > 0.0:
-                h -= p * np.log(p)
-        n += 1
-        h_sum += h
-        hk_sum += h * k
-        k_sum += k
-    if n == 0:
-        return np.nan, np.nan
-    return h_sum / n, hk_sum / k_sum

@@ -29,8 +29,8 @@ default 8 of 125; measured 4-5 %); it is measured during training (every
 and recorded per episode and in the policy metadata. ``learners_per_env = 1`` is the
 literal version. After every re-placement of the traffic the learners are the
 vehicles at evenly spaced ranks of the (lane, position) order of their ring
-(:func:`spread_learners`), so they start spread over all lanes and along the ring,
-never bunched.
+(:meth:`BatchedSim.spread_columns <trafficval.sim.core.BatchedSim.spread_columns>`), so
+they start spread over all lanes and along the ring, never bunched.
 
 Episodes and traces
 -------------------
@@ -120,11 +120,14 @@ from trafficval.rl.diagnostics import (
     diagnostics_paths,
     entropy_rows,
     episodes_frame,
+    visited_entropy,
     weighted_entropy,
     write_diagnostics,
 )
+from trafficval.rl.episode import EpisodeCounts, run_episode
 from trafficval.rl.jaakkola import JaakkolaLearner
-from trafficval.sim.core import BatchedSim, Driver, PolicyDriver, assign, mixture_assignment
+from trafficval.sim.core import BatchedSim
+from trafficval.sim.drivers import Driver, PolicyDriver, assign, mixture_assignment
 from trafficval.sim.level0 import Level0Driver, level0_policy
 from trafficval.spaces import N_ACTIONS, StateSpace, legal_actions
 
@@ -208,10 +211,6 @@ def check_training(config: Config) -> None:
             f"train.learners_per_env = {tr.learners_per_env} must be < sim.n_vehicles = {n} "
             "(the learners need level-(k-1) traffic around them)"
         )
-    if config.sim.n_lanes != config.spaces.n_lanes:
-        raise ConfigError(
-            f"sim.n_lanes = {config.sim.n_lanes} but spaces.n_lanes = {config.spaces.n_lanes}"
-        )
     need = trace_bytes(config)
     limit = TRACE_MEMORY_LIMIT
     try:
@@ -262,29 +261,6 @@ def learner_assignment(
     return mixture_assignment(n_envs, n_vehicles, weights, rng, external=external)
 
 
-def spread_learners(sim: BatchedSim, n_learners: int) -> None:
-    """Move the learner columns ``0..L-1`` to vehicles spread over lanes and positions.
-
-    In every ring the vehicles are ordered by (lane, position); the vehicles at ranks
-    ``(j + 1/2) N / L`` become learners (their states are swapped into the learner
-    columns, the others keep their relative column order). A permutation of who is
-    where: positions, speeds and lanes of the ring are unchanged as a set.
-    """
-    B, N, L = sim.n_envs, sim.n_vehicles, n_learners
-    key = sim.lane * (2.0 * sim.sim.road_length_m) + sim.y
-    order = np.argsort(key, axis=1, kind="stable")
-    ranks = ((np.arange(L) + 0.5) * N / L).astype(np.int64)
-    chosen = order[:, ranks]
-    rest = np.ones((B, N), dtype=bool)
-    rest[np.arange(B)[:, None], chosen] = False
-    perm = np.concatenate([chosen, np.nonzero(rest)[1].reshape(B, N - L)], axis=1)
-    sim.set_state(
-        np.take_along_axis(sim.y, perm, axis=1),
-        np.take_along_axis(sim.v, perm, axis=1),
-        np.take_along_axis(sim.lane, perm, axis=1),
-    )
-
-
 # ---------------------------------------------------------------------- one level
 def train_level(
     level: int,
@@ -311,10 +287,6 @@ def train_level(
     LevelResult
         The policy (probs, visits, q, v, metadata) and the diagnostics.
     """
-    # numba: imported when training, not with the configs
-    from trafficval.rl.episode import EpisodeCounts, run_episode
-    from trafficval.rl.kernels import visited_entropy
-
     check_training(config)
     t0 = time.perf_counter()
     tr = config.train
@@ -326,15 +298,9 @@ def train_level(
     drivers, weights = opponent_drivers(level, policies, config)
     asg = learner_assignment(B, N, L, weights, np.random.default_rng(mix_ss))
     try:
-        sim = BatchedSim(
-            B,
-            drivers=drivers,
-            assignment=asg,
-            seed=sim_ss,
-            sim=config.sim,
-            spaces=config.spaces,
-            reward=config.reward,
-        )
+        sim = BatchedSim.from_config(config, B, drivers=drivers, assignment=asg, seed=sim_ss)
+    except ConfigError:
+        raise
     except ValueError as exc:
         raise ConfigError(f"sim: {exc}") from None
     # a learner on the leftmost (rightmost) lane cannot move left (right): those actions
@@ -352,7 +318,7 @@ def train_level(
     for ep in range(E):
         if ep:
             sim.reset()
-        spread_learners(sim, L)
+        sim.spread_columns(L)
         averaging = ep >= avg_start
         if averaging:  # from now on: the policy the learners act by, weighted by visits
             learner.start_averaging()
@@ -610,16 +576,10 @@ def evaluate_policy(
     opponent: Driver = Level0Driver(config.spaces) if against is None else PolicyDriver(against)
     asg = assign(B, N, driver=0)
     asg[:, :L] = 1
-    sim = BatchedSim(
-        B,
-        drivers=[opponent, PolicyDriver(policy)],
-        assignment=asg,
-        seed=seed,
-        sim=config.sim,
-        spaces=config.spaces,
-        reward=config.reward,
+    sim = BatchedSim.from_config(
+        config, B, drivers=[opponent, PolicyDriver(policy)], assignment=asg, seed=seed
     )
-    spread_learners(sim, L)
+    sim.spread_columns(L)
     total = np.zeros(B)
     for _ in range(steps):
         total += sim.step().reward[:, :L].mean(axis=1)
@@ -712,7 +672,6 @@ __all__ = [
     "policies_match",
     "policy_mismatch",
     "set_files",
-    "spread_learners",
     "train_level",
     "train_levels",
 ]

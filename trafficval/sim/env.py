@@ -38,7 +38,8 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from trafficval.config import RewardConfig, SimConfig, SpacesConfig
 from trafficval.policy import Policy, load_policy
-from trafficval.sim.core import BatchedSim, Driver, StepResult, assign, driver_for
+from trafficval.sim.core import BatchedSim, StepResult
+from trafficval.sim.drivers import Driver, assign, driver_for
 from trafficval.spaces import ACTION_NAMES, N_ACTIONS, StateSpace
 
 _NODES = ("ring-a", "ring-b")
@@ -165,11 +166,12 @@ class LevelKHighwayEnv(AbstractEnv):
     def _reset(self) -> None:
         """Build the highway-env road and one ``Vehicle`` per core vehicle."""
         cfg = self.sim_config
+        n_lanes = self.spaces_config.n_lanes
         net = RoadNetwork()
-        for i in range(cfg.n_lanes):
+        for i in range(n_lanes):
             lines = (
                 LineType.CONTINUOUS_LINE if i == 0 else LineType.STRIPED,
-                LineType.CONTINUOUS_LINE if i == cfg.n_lanes - 1 else LineType.NONE,
+                LineType.CONTINUOUS_LINE if i == n_lanes - 1 else LineType.NONE,
             )
             net.add_lane(
                 *_NODES,

@@ -8,7 +8,7 @@ and the round trip recovers the simulator's own states and (observed) actions.
 
 Frames
     10 Hz, on the kinematics of the core within each 1 s step
-    (:func:`trafficval.sim.core.advance`, the same function the core steps with,
+    (:func:`trafficval.sim.motion.advance`, the definition the core steps with,
     speed clamp included). Step k covers frames ``first_frame + 10 k + j``,
     ``j = 0..9``; its end frame is the start frame of step k+1; a last frame
     closes the last step. ``first_frame`` is a multiple of 10, so the decision
@@ -70,7 +70,8 @@ import pyarrow.csv as pacsv
 from trafficval.artifacts import atomic_path, provenance, write_text_atomic
 from trafficval.config import FEET_TO_M, FRAME_S
 from trafficval.scene import find_neighbours
-from trafficval.sim.core import BatchedSim, advance
+from trafficval.sim.core import BatchedSim
+from trafficval.sim.motion import advance
 from trafficval.spaces import Slot
 
 IntArray = npt.NDArray[np.int64]

@@ -108,7 +108,7 @@ def level0_policy(spaces: SpacesConfig) -> Policy:
 
 @dataclass(frozen=True)
 class Level0Driver:
-    """A :class:`~trafficval.sim.core.Driver` that follows the level-0 rule.
+    """A :class:`~trafficval.sim.drivers.Driver` that follows the level-0 rule.
 
     The rule is deterministic, so ``rng`` is not used: the random streams of a run
     do not depend on how many vehicles drive by the rule.

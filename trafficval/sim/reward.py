@@ -13,17 +13,21 @@
 
 The terms are returned separately as well as combined (they go into ``info``
 and into training diagnostics), all as arrays of any common shape.
+:func:`reward_terms` is the definition; :func:`reward_env` the same for one ring of
+the compiled step (the tests require the same terms to the bit).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
+import numba as nb
 import numpy as np
 import numpy.typing as npt
 
 from trafficval.config import RewardConfig
-from trafficval.spaces import Action, Distance
+from trafficval.spaces import Action, Distance, Slot
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -111,3 +115,30 @@ def reward_terms(
         config.w_collision * c + config.w_speed * s + config.w_distance * d + config.w_effort * e
     )
     return RewardTerms(collision=c, speed=s, distance=d, effort=e, total=total)
+
+
+_NOMINAL = int(Distance.NOMINAL)
+_FRONT = int(Slot.FRONT)
+
+
+@nb.njit(cache=True, nogil=True)
+def reward_env(b: int, vbar: float, p: Any, scene: Any, out: Any) -> None:
+    """:func:`reward_terms` for ring ``b`` of the compiled step, into ``out``'s terms.
+
+    D is taken from the front slot of the state the step leads to (``scene``, the
+    :class:`~trafficval.sim.scene.Observation` after the step), S from the speed at the
+    end of the motion against the ring's mean ``vbar``; ``p`` holds the weights and the
+    effort table (:class:`~trafficval.sim.layout.StepParams`).
+    """
+    N = out.total.shape[1]
+    wc, ws, wd, we = p.w_collision, p.w_speed, p.w_distance, p.w_effort
+    for i in range(N):
+        c = -1.0 if out.collided[b, i] else 0.0
+        s = -abs(out.v_end_mps[b, i] - vbar) / vbar
+        d = float(scene.distance[b, i, _FRONT] - _NOMINAL)
+        e = p.effort[out.actions[b, i]]
+        out.collision[b, i] = c
+        out.speed[b, i] = s
+        out.distance[b, i] = d
+        out.effort[b, i] = e
+        out.total[b, i] = wc * c + ws * s + wd * d + we * e

@@ -1,6 +1,6 @@
 """Builders for tiny decision-step tables and policies whose comparisons are known.
 
-Imported by ``test_validate.py`` and ``test_report.py`` (not a conftest: that file
+Imported by the validate, report, policy-file and train tests (not a conftest: that file
 belongs to the shared fixtures).
 """
 

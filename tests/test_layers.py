@@ -1,0 +1,140 @@
+"""The package's layering: no module imports from a layer above it, and no import cycles.
+
+Every ``from trafficval... import`` in the package (at module level or inside a
+function: a function-level import is still a dependency) must go to a module of a
+lower layer, or of the same layer without closing a cycle. A new module must be given
+a layer here, which is the point: where it sits is a decision, not an accident.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "trafficval"
+
+# lowest first; a module may import from its own layer or any layer before it
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("trafficval", "trafficval.config", "trafficval.compiled", "trafficval.artifacts"),
+    ("trafficval.spaces",),
+    ("trafficval.scene", "trafficval.ingest", "trafficval.policy", "trafficval.stats"),
+    ("trafficval.steps", "trafficval.dataset", "trafficval.download"),
+    (
+        "trafficval.sim.streams",
+        "trafficval.sim.level0",
+        "trafficval.sim.drivers",
+        "trafficval.sim.scene",
+        "trafficval.sim.reward",
+        "trafficval.sim.motion",
+        "trafficval.sim.layout",
+        "trafficval.sim.kernels",
+        "trafficval.sim.core",
+        "trafficval.sim.env",
+        "trafficval.sim.export",
+        "trafficval.sim",
+    ),
+    (
+        "trafficval.rl.kernels",
+        "trafficval.rl.jaakkola",
+        "trafficval.rl.diagnostics",
+        "trafficval.rl.episode",
+        "trafficval.rl.levelk",
+        "trafficval.rl",
+    ),
+    ("trafficval.validate", "trafficval.synth", "trafficval.recovery"),
+    (
+        "trafficval.report.model",
+        "trafficval.report.figures",
+        "trafficval.report.html",
+        "trafficval.report.sections",
+        "trafficval.report.recovery",
+        "trafficval.report.training",
+        "trafficval.report",
+    ),
+    ("trafficval.pipeline",),
+    ("trafficval.cli", "trafficval.__main__"),
+)
+
+
+def _module(path: Path) -> str:
+    parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def _layer(module: str) -> int:
+    for k, names in enumerate(LAYERS):
+        if module in names or (names == LAYERS[-1] and module.startswith("trafficval.cli")):
+            return k
+    raise AssertionError(f"{module} has no layer in tests/test_layers.py: give it one")
+
+
+def _imports() -> dict[str, set[str]]:
+    out: dict[str, set[str]] = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        mod = _module(path)
+        deps: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("trafficval"):
+                assert node.module is not None
+                for alias in node.names:  # "from trafficval.sim import kernels": a module
+                    sub = f"{node.module}.{alias.name}"
+                    is_module = (PACKAGE.parent / sub.replace(".", "/")).with_suffix(".py")
+                    deps.add(sub if is_module.exists() else node.module)
+            elif isinstance(node, ast.Import):
+                deps |= {a.name for a in node.names if a.name.startswith("trafficval")}
+        out[mod] = deps - {mod}
+    return out
+
+
+IMPORTS = _imports()
+
+
+@pytest.mark.parametrize("module", sorted(IMPORTS))
+def test_no_module_imports_from_a_layer_above_it(module: str) -> None:
+    mine = _layer(module)
+    above = sorted(d for d in IMPORTS[module] if _layer(d) > mine)
+    assert not above, f"{module} (layer {mine}) imports from above: {above}"
+
+
+def test_no_import_cycles() -> None:
+    state: dict[str, int] = {}  # 1 visiting, 2 done
+
+    def visit(m: str, path: list[str]) -> None:
+        state[m] = 1
+        for d in sorted(IMPORTS.get(m, ())):
+            if state.get(d) == 1:
+                raise AssertionError("import cycle: " + " -> ".join([*path, m, d]))
+            if d not in state:
+                visit(d, [*path, m])
+        state[m] = 2
+
+    for m in sorted(IMPORTS):
+        if m not in state:
+            visit(m, [])
+
+
+def test_the_settings_import_nothing_of_the_package() -> None:
+    """``trafficval.config`` is the bottom: loading settings pulls in no simulator."""
+    assert IMPORTS["trafficval.config"] == set()
+
+
+MAX_PARAMETERS = 20
+
+
+def test_no_function_takes_more_than_20_parameters() -> None:
+    """Long argument lists are where two definitions drift apart: the compiled code takes
+    named bundles (``trafficval.sim.layout``, ``trafficval.rl.kernels.LearnerTables``)."""
+    long = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                a = node.args
+                n = len(a.posonlyargs) + len(a.args) + len(a.kwonlyargs)
+                n += (a.vararg is not None) + (a.kwarg is not None)
+                if n > MAX_PARAMETERS:
+                    long.append(f"{_module(path)}.{node.name}: {n}")
+    assert not long, long

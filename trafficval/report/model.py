@@ -1,0 +1,102 @@
+"""The report's data model: what section builders read and what they return.
+
+A section builder (:data:`SectionBuilder`) is a function ``ReportContext -> list[Section]``
+(empty when it has nothing to show). A :class:`Section` holds plain-text paragraphs,
+:class:`TableItem` tables and :class:`FigureItem` figures; :mod:`trafficval.report.html`
+renders sections to HTML and Markdown, and :func:`trafficval.report.build_report` writes
+the figures and tables beside them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import pandas as pd
+
+from trafficval.config import ReportConfig, SpacesConfig
+
+
+@dataclass
+class FigureItem:
+    """One figure: ``name`` is the PNG's file stem, ``png`` its bytes."""
+
+    name: str
+    caption: str
+    png: bytes
+
+
+@dataclass
+class TableItem:
+    """One table; written as ``<name>.csv`` when ``csv`` (with full precision)."""
+
+    name: str
+    caption: str
+    frame: pd.DataFrame
+    digits: int = 1
+    csv: bool = True
+
+
+@dataclass
+class Section:
+    """A part of the report; ``paragraphs`` are plain text (escaped when rendered)."""
+
+    key: str
+    title: str
+    paragraphs: list[str] = field(default_factory=list)
+    tables: list[TableItem] = field(default_factory=list)
+    figures: list[FigureItem] = field(default_factory=list)
+    html: str = ""  # trusted extra markup, for builders that need more than the above
+    extra_csv: list[TableItem] = field(default_factory=list)  # CSV only, not shown
+
+
+@dataclass
+class ReportContext:
+    """Everything a section builder may read."""
+
+    results: pd.DataFrame
+    meta: dict[str, Any]
+    summary: pd.DataFrame
+    headline: pd.DataFrame
+    comparisons: pd.DataFrame
+    config: ReportConfig
+    spaces: SpacesConfig | None = None
+    steps: pd.DataFrame | None = None
+    steps_meta: dict[str, Any] | None = None
+    inputs: dict[str, str] = field(default_factory=dict)  # report input file -> SHA-256
+
+    @property
+    def n_limits(self) -> list[int]:
+        return sorted(int(v) for v in self.summary["n_limit"].unique())
+
+    @property
+    def models(self) -> list[str]:
+        return [str(m) for m in self.results["model"].cat.categories]
+
+    @property
+    def levels(self) -> dict[str, int]:
+        return {m["name"]: int(m["level"]) for m in self.meta.get("models", [])} or {
+            str(k): int(v)
+            for k, v in self.results.groupby("model", observed=True)["level"].first().items()
+        }
+
+
+SectionBuilder = Callable[[ReportContext], list[Section]]
+
+
+def config_rows(obj: Any) -> list[tuple[str, str]]:
+    """``(setting, value)`` rows of a settings dataclass or dict."""
+    d = dataclasses.asdict(obj) if dataclasses.is_dataclass(obj) else dict(obj)  # type: ignore[arg-type]
+    return [(str(k), str(v)) for k, v in d.items()]
+
+
+__all__ = [
+    "FigureItem",
+    "ReportContext",
+    "Section",
+    "SectionBuilder",
+    "TableItem",
+    "config_rows",
+]
