@@ -282,9 +282,9 @@ def test_compiled_draws_continue_the_same_streams() -> None:
         return out
 
     bg = BatchedGenerator(spawn_generators(8, 2))
-    normals, uniforms = bg.compiled
+    streams = bg.compiled  # env b's normals at b, its uniforms at B + b
     first_u, first_n = bg.random((2, 3)), bg.standard_normal((2, 2))
-    mid_u, mid_n = draw(uniforms, 1, 1000, False), draw(normals, 1, 1000, True)
+    mid_u, mid_n = draw(streams, 2 + 1, 1000, False), draw(streams, 1, 1000, True)
     last_u, last_n = bg.random((2, 4)), bg.standard_normal((2, 5))
     kid_u, kid_n = spawn_generators(8, 2)[1].spawn(2)
     seq_u, seq_n = kid_u.random(1007), kid_n.standard_normal(1007)
@@ -481,3 +481,26 @@ def test_spread_columns_covers_every_lane() -> None:
             y = np.sort(sim.y[b, :8][lanes == ln])
             gaps = np.diff(np.concatenate([y, y[:1] + config.sim.road_length_m]))
             assert len(y) == 1 or gaps.min() > 60.0
+
+
+def test_step_views_name_every_row_of_the_blocks_once() -> None:
+    """The one row-to-field map (layout.flat_views): no two fields share memory, every
+    row of every block is some field, and the compiled map is the Python one."""
+    from trafficval.sim.layout import StepBuffers, empty_blocks, flat_views, step_views
+
+    blocks = empty_blocks(2, 7)
+    views = flat_views.py_func(blocks)
+    assert len(views) == len(StepBuffers._fields) + 7
+    cells = sum(b.size for b in blocks)
+    assert sum(v.size for v in views) == cells
+    for k, a in enumerate(views):
+        for b in views[k + 1 :]:
+            assert not np.shares_memory(a, b)
+    for block in blocks:
+        block[...] = 0
+    for k, v in enumerate(views):  # write the field's index, read it back through names
+        v[...] = k + 1
+    out, scene = step_views(blocks)
+    assert int(out.actions[0, 0]) == 1 and float(out.total[1, 6]) == len(StepBuffers._fields)
+    assert int(scene.neighbour[1, 6, 4]) == len(views)
+    assert all((block != 0).all() for block in blocks)

@@ -11,10 +11,13 @@ function does not notice edits of the jitted functions it calls from other files
 (numba keys the cache by the function's own file): after editing a part, remove the
 package's ``__pycache__`` folders (or touch the composing modules).
 
-numba's parallel loops (``prange``) lose stores made *through a named tuple's field*
-inside the loop body; the parallel functions here therefore call a one-ring function
-from the loop body (:func:`trafficval.sim.kernels.step_ring`) or read the fields into
-local arrays before the loop (:func:`trafficval.rl.kernels.observe_step`).
+numba's parallel loops (``prange``) lose stores made in the loop body through a named
+tuple's field, or through arrays taken from a tuple built in the same function (numba
+0.6x; ``tests/test_jaakkola.py`` and ``tests/test_sim_kernels.py`` would see it). The
+parallel functions here therefore either do all the loop's work in a called function
+(:func:`trafficval.sim.kernels.step_ring`, which may rebuild named tuples from plain
+ones), or take a named tuple *argument* and read its fields into local arrays before the
+loop (:func:`trafficval.rl.kernels.observe_step`).
 """
 
 from __future__ import annotations

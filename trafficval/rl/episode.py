@@ -36,7 +36,7 @@ those, touch this file (or remove its ``__pycache__``) so that it is compiled ag
 from __future__ import annotations
 
 import time
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numba as nb
 import numpy as np
@@ -54,8 +54,16 @@ from trafficval.rl.jaakkola import JaakkolaLearner
 from trafficval.rl.kernels import LearnerTables
 from trafficval.sim import kernels as sk
 from trafficval.sim.core import BatchedSim, step_error
-from trafficval.sim.layout import SimArrays, StepBuffers, StepParams, VehicleState, empty_buffers
-from trafficval.sim.scene import Observation
+from trafficval.sim.layout import (
+    SimArrays,
+    StepBlocks,
+    StepParams,
+    VehicleState,
+    empty_blocks,
+    flat_views,
+    named_views,
+    step_views,
+)
 from trafficval.spaces import Quantiser
 
 __all__ = ["EpisodeCounts", "EpisodeLog", "per_step_episode", "run_episode"]
@@ -146,12 +154,11 @@ def _episode(
     lrng: np.random.Generator,
     gammas: np.ndarray,
     sim: SimArrays,
+    streams: Any,
     p: StepParams,
     qt: Quantiser,
-    out0: StepBuffers,
-    scene0: Observation,
-    out1: StepBuffers,
-    scene1: Observation,
+    blocks0: StepBlocks,
+    blocks1: StepBlocks,
     lt: LearnerTables,
     log: EpisodeLog,
 ) -> int:
@@ -159,8 +166,8 @@ def _episode(
     invalid step: the simulator step's (> 0) or the learner's (< 0, as
     :func:`trafficval.rl.kernels.observe_step`). Nothing of that step is applied, except
     a simulator step the learner refused. The state before the episode is in
-    ``out1``/``scene1`` (positions, speeds, lanes, states); even steps write ``out0``
-    from ``out1``, odd steps the other way round."""
+    ``blocks1`` (positions, speeds, lanes, states); even steps write ``blocks0`` from
+    ``blocks1``, odd steps the other way round."""
     ext_cols = sim.ext_cols
     B, L = ext_cols.shape
     T = B * L
@@ -171,11 +178,13 @@ def _episode(
     r = np.empty(T)
     u = np.empty(T)
     ext = np.empty((B, L), np.int64)
+    out0, scene0 = step_views(blocks0)
+    out1, scene1 = step_views(blocks1)
     for j in range(n_steps):
         if j % 2 == 0:
-            cur, cur_scene, prev, prev_scene = out0, scene0, out1, scene1
+            cur_blocks, cur, cur_scene, prev, prev_scene = blocks0, out0, scene0, out1, scene1
         else:
-            cur, cur_scene, prev, prev_scene = out1, scene1, out0, scene0
+            cur_blocks, cur, cur_scene, prev, prev_scene = blocks1, out1, scene1, out0, scene0
         states0 = prev_scene.states
         # 1. the learners act (JaakkolaLearner.act)
         for b in range(B):
@@ -190,7 +199,7 @@ def _episode(
                 ext[b, i] = a[b * L + i]
         # 2. the simulator step (BatchedSim.step)
         start = VehicleState(prev.y_m, prev.v_mps, prev.lane, states0)
-        status = sk.step(sim.no_actions, ext, sim, start, p, qt, cur, cur_scene)
+        status = sk.step(sim.no_actions, ext, sim, streams, start, p, qt, cur_blocks)
         if status:
             return status
         counters[5] += 1
@@ -269,8 +278,9 @@ def run_episode(
     if cols.size != learner.n_traces:
         raise ValueError(f"{cols.size} learners in the simulator, {learner.n_traces} traces")
     state = sim.kernel_state()
-    out0, scene0 = empty_buffers(sim.n_envs, sim.n_vehicles)
-    out1, scene1 = empty_buffers(sim.n_envs, sim.n_vehicles)
+    blocks0, blocks1 = (empty_blocks(sim.n_envs, sim.n_vehicles) for _ in range(2))
+    out0, scene0 = named_views(flat_views.py_func(blocks0))
+    out1, scene1 = named_views(flat_views.py_func(blocks1))
     out1.y_m[:], out1.v_mps[:], out1.lane[:] = sim.y, sim.v, sim.lane
     scene1.states[:] = sim.observation.states
     lt = learner.kernel_tables(room_steps=n_steps)
@@ -286,8 +296,8 @@ def run_episode(
     with PARALLEL_LOCK:
         status = _episode(
             n_steps, neighbour_every, neighbours.sight_m, tracker.cap_visits,
-            learner.rebase_threshold, rng, learner.discounts(n_steps), state, sim.params,
-            sim.quantiser, out0, scene0, out1, scene1, lt, log,
+            learner.rebase_threshold, rng, learner.discounts(n_steps), state, sim.streams,
+            sim.params, sim.quantiser, blocks0, blocks1, lt, log,
         )  # fmt: skip
     c = log.counters
     done = int(c[5])  # simulator steps applied, whatever happened after them

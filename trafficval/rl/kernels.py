@@ -71,7 +71,8 @@ def observe_step(
     and the entropy (nats) of π(·|s) after the update (``last_h``).
     """
     # the tables as local arrays: numba's parallel loops lose stores made through a
-    # named tuple's field inside the loop body
+    # named tuple's field inside the loop body (and through arrays taken from a tuple
+    # built in this function: hence a named tuple argument, not a plain tuple renamed)
     rsum, W, val, bh, k, pi = tables.rsum, tables.W, tables.val, tables.bh, tables.k, tables.pi
     legal, ep, P, M = tables.legal, tables.ep, tables.P, tables.M
     avg_sum, avg_n = tables.avg_sum, tables.avg_n

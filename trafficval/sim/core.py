@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -40,7 +41,9 @@ from trafficval.sim.layout import (
     SimArrays,
     StepBuffers,
     VehicleState,
-    empty_buffers,
+    empty_blocks,
+    flat_views,
+    named_views,
     step_parameters,
 )
 from trafficval.sim.level0 import Level0Driver
@@ -174,6 +177,11 @@ class BatchedSim:
         # rows of every env by (lane, position), kept by the kernels: it makes the next
         # step's sorts nearly linear (speed only, the results do not depend on it)
         self._lane_order: IntArray = np.tile(np.arange(self.n_vehicles), (self.n_envs, 1))
+        self._sim_arrays = self._arrays()
+        # the same bundles as plain tuples, for the per-step call (kernels.step says why)
+        self._sim_tuple = tuple(self._sim_arrays)
+        self._params_tuple = tuple(self.params)
+        self._quantiser_tuple = tuple(self.quantiser)
         self._generators: list[np.random.Generator] = []
         self._brng = BatchedGenerator([])
         self.observation: Observation
@@ -342,7 +350,7 @@ class BatchedSim:
         return VehicleState(self.y, self.v, self.lane, self.observation.states)
 
     def kernel_state(self) -> SimArrays:
-        """The run's fixed arrays and random streams, for a compiled loop over steps
+        """The run's fixed arrays, for a compiled loop over steps (with :attr:`streams`)
         (:func:`trafficval.sim.kernels.step`; :func:`trafficval.rl.episode.run_episode`).
 
         The arrays are the simulator's own (the lane order is updated in place by the
@@ -358,7 +366,14 @@ class BatchedSim:
             raise ValueError(
                 "a compiled loop needs drivers the compiled step runs (level 0, policies)"
             )
-        return self._arrays()
+        return self._sim_arrays
+
+    @property
+    def streams(self) -> Any:
+        """The rings' streams as one numba typed list (ring b's normals at b, its uniforms
+        at B + b), for a compiled loop (with :meth:`kernel_state`); drawing from them
+        advances :attr:`generators`' children."""
+        return self._brng.compiled
 
     @property
     def external_columns(self) -> IntArray | None:
@@ -415,26 +430,26 @@ class BatchedSim:
             given = self._imposed(actions)
             if external is not None:
                 ext, _ = self._external_actions(external)
-        sim = self._arrays()
-        out, scene = empty_buffers(self.n_envs, self.n_vehicles)
+        blocks = empty_blocks(self.n_envs, self.n_vehicles)
         with kernels.PARALLEL_LOCK:
             status = kernels.step(
-                given, ext, sim, self.vehicle_state(), self.params, self.quantiser, out, scene
-            )
+                given, ext, self._sim_tuple, self._brng.compiled,
+                (self.y, self.v, self.lane, self.observation.states), self._params_tuple,
+                self._quantiser_tuple, tuple(blocks),
+            )  # fmt: skip
         if status:
             raise step_error(status)
-        return out, scene
+        return named_views(flat_views.py_func(blocks))
 
     def _arrays(self) -> SimArrays:
         """:meth:`kernel_state`, whatever the drivers (with no compiled drivers the
-        kernel gets the actions chosen by :meth:`choose`)."""
+        kernel gets the actions chosen by :meth:`choose`): made once, in ``__init__``."""
         cols = self._ext_cols if self._ext_cols is not None else self._no_external
-        normals, uniforms = self._brng.compiled
         t = self.driver_tables
         return SimArrays(
             assignment=self.assignment, external=self.external, ext_cols=cols,
             no_actions=self._no_actions, kinds=t.kinds, slots=t.slots, tables=t.tables,
-            cdfs=t.cdfs, normals=normals, uniforms=uniforms, order=self._lane_order,
+            cdfs=t.cdfs, order=self._lane_order,
         )  # fmt: skip
 
     def _observe(self) -> Observation:

@@ -20,12 +20,22 @@ with their rings.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba as nb
 import numpy as np
+from numba import typed
 
 from trafficval.compiled import PARALLEL_LOCK
 from trafficval.sim.drivers import DriverTables, choose_env
-from trafficval.sim.layout import SimArrays, StepBuffers, StepParams, VehicleState
+from trafficval.sim.layout import (
+    SimArrays,
+    StepBlocks,
+    StepBuffers,
+    StepParams,
+    VehicleState,
+    flat_views,
+)
 from trafficval.sim.motion import collide_env, motion_env, replace_env
 from trafficval.sim.reward import reward_env
 from trafficval.sim.scene import Observation, scene_env
@@ -34,6 +44,7 @@ from trafficval.spaces import Action, Quantiser
 __all__ = ["PARALLEL_LOCK", "impose", "step", "step_ring"]
 
 _RIGHT = int(Action.MOVE_RIGHT)
+_N_OUT = len(StepBuffers._fields)  # the StepBuffers part of flat_views
 
 
 @nb.njit(cache=True, nogil=True)
@@ -65,51 +76,72 @@ def impose(
 def step(
     given: np.ndarray,
     ext: np.ndarray,
-    sim: SimArrays,
-    start: VehicleState,
-    p: StepParams,
-    qt: Quantiser,
-    out: StepBuffers,
-    scene: Observation,
+    sim: SimArrays | tuple[Any, ...],
+    streams: typed.List,
+    start: VehicleState | tuple[Any, ...],
+    p: StepParams | tuple[Any, ...],
+    qt: Quantiser | tuple[Any, ...],
+    blocks: StepBlocks | tuple[Any, ...],
 ) -> int:
     """One decision step of every ring, parallel over the rings (outputs in place).
 
     ``given`` (B, N): imposed actions, -1 where the driver acts; ``ext`` (B, k) the
-    actions of the external vehicles at columns ``sim.ext_cols``. ``out`` receives what
-    the step computes, ``scene`` the scene of the state it leads to, ``sim.order`` the
-    rows by (lane, position). Returns :func:`impose`'s code: 0, or the reason nothing
-    was done (and nothing drawn). The draws: per step and ring, N normals from
-    ``sim.normals[b]`` and, from ``sim.uniforms[b]``, N uniforms per policy driver, N
+    actions of the external vehicles at columns ``sim.ext_cols``. ``blocks`` receive what
+    the step computes and the scene of the state it leads to (named by
+    :func:`~trafficval.sim.layout.step_views`),
+    ``sim.order`` the rows by (lane, position). Returns :func:`impose`'s code: 0,
+    or the reason nothing was done (and nothing drawn).
+
+    The bundles may come as their named tuples or as plain tuples of the same fields:
+    numba recognises a plain tuple's type at a call on its fast path and a named tuple's
+    some microseconds slower each, which at a ring of 125 vehicles (~0.1 ms a step) is a
+    tenth of the step; :class:`~trafficval.sim.core.BatchedSim` therefore passes plain
+    tuples and the names are restored inside (``SimArrays(*sim)``, in the functions the
+    parallel loop calls). The draws: per step and ring, N normals from
+    ``streams[b]`` and, from ``streams[B + b]``, N uniforms per policy driver, N
     for the motion and one per collider.
     """
-    status = impose(given, ext, sim.ext_cols, sim.external, out.actions)
+    views = flat_views(StepBlocks(*blocks))
+    status = _impose_step(given, ext, sim, views)
     if status:
         return status
-    for b in nb.prange(start.y_m.shape[0]):
+    B = start[0].shape[0]
+    for b in nb.prange(B):
         # the whole body in a function: numba's parallel loops lose stores made through
-        # a named tuple's field inside the loop body, not those made in a called function
-        step_ring(b, sim, start, p, qt, out, scene)
+        # a named tuple's field inside the loop body (and cannot capture named tuples
+        # made in the function), not those made in a called function
+        gn, gu = streams[np.int64(b)], streams[np.int64(B + b)]
+        step_ring(b, sim, gn, gu, start, p, qt, views)
     return 0
+
+
+@nb.njit(cache=True, nogil=True)
+def _impose_step(given: np.ndarray, ext: np.ndarray, sim: Any, views: Any) -> int:
+    """:func:`impose` on the step's bundles (names restored: see :func:`step`)."""
+    s = SimArrays(*sim)
+    return impose(given, ext, s.ext_cols, s.external, StepBuffers(*views[:_N_OUT]).actions)
 
 
 @nb.njit(cache=True, nogil=True)
 def step_ring(
     b: int,
-    sim: SimArrays,
-    start: VehicleState,
-    p: StepParams,
-    qt: Quantiser,
-    out: StepBuffers,
-    scene: Observation,
+    sim: Any,
+    gn: np.random.Generator,
+    gu: np.random.Generator,
+    start: Any,
+    p: Any,
+    qt: Any,
+    views: Any,
 ) -> None:
     """Ring ``b`` of :func:`step`, the actions imposed: choose, move, collide, re-place,
     observe, reward."""
+    sim, start, p, qt = SimArrays(*sim), VehicleState(*start), StepParams(*p), Quantiser(*qt)
+    out, scene = StepBuffers(*views[:_N_OUT]), Observation(*views[_N_OUT:])
     N = start.y_m.shape[1]
     n_lanes = qt.n_lanes
     ring_m, length_m = p.ring_m, p.length_m
     two_len_m = 2.0 * length_m
     drivers = DriverTables(sim.kinds, sim.slots, sim.tables, sim.cdfs)
-    gn, gu = sim.normals[np.int64(b)], sim.uniforms[np.int64(b)]
     choose_env(b, sim.assignment, drivers, start.states, gu, out.actions)
     motion_env(b, gn, gu, start, p, qt, out)
     rows1 = np.empty(N, np.int64)

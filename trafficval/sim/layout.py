@@ -11,25 +11,28 @@ arrays, numbers and typed lists, not of other tuples), hence several flat bundle
 * :class:`~trafficval.spaces.Quantiser`: the thresholds of the quantisers, shared
   with the NGSIM ingest;
 * :class:`SimArrays`: what a :class:`~trafficval.sim.core.BatchedSim` run holds fixed
-  (the assignment, the external vehicles, the drivers as tables, the random streams)
-  and the lane order the kernels keep (:meth:`BatchedSim.kernel_state
+  (the assignment, the external vehicles, the drivers as tables) and the lane order
+  the kernels keep (:meth:`BatchedSim.kernel_state
   <trafficval.sim.core.BatchedSim.kernel_state>`);
 * :class:`VehicleState`: positions, speeds, lanes and states at the start of a step;
 * :class:`StepBuffers`: everything a step computes per vehicle, (B, N) arrays, and
-  the scene of the state it leads to as an :class:`~trafficval.sim.scene.Observation`.
+  the scene of the state it leads to as an :class:`~trafficval.sim.scene.Observation`:
+  named views (:func:`step_views`) of the few arrays of :class:`StepBlocks`.
 """
 
 from __future__ import annotations
 
 from typing import Any, NamedTuple
 
+import numba as nb
 import numpy as np
 import numpy.typing as npt
 
 from trafficval.config import RewardConfig, SimConfig, SpacesConfig
 from trafficval.scene import POSITION_RESOLUTION_M
 from trafficval.sim.reward import EFFORT
-from trafficval.sim.scene import Observation, empty_observation
+from trafficval.sim.scene import Observation
+from trafficval.spaces import N_SLOTS
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
@@ -78,9 +81,13 @@ class SimArrays(NamedTuple):
     ``assignment`` (B, N) driver index or EXTERNAL; ``external`` (B, N) the vehicles
     the caller acts for, ``ext_cols`` (B, k) their columns (k the same in every ring,
     else (B, 0)); ``no_actions`` (B, N) of -1 (nothing imposed); the drivers as
-    :class:`~trafficval.sim.drivers.DriverTables` fields; ``normals`` / ``uniforms`` the
-    rings' streams as typed lists; ``order`` (B, N) every ring's rows by (lane,
-    position) after the last step, the next sorts' hint (speed only).
+    :class:`~trafficval.sim.drivers.DriverTables` fields; ``order`` (B, N) every ring's
+    rows by (lane, position) after the last step, the next sorts' hint (speed only).
+
+    The rings' random streams are not in it but passed beside it (typed lists, see
+    :attr:`BatchedGenerator.compiled <trafficval.sim.streams.BatchedGenerator>`): numba
+    recognises a tuple of arrays at a call in microseconds, one holding a typed list only
+    through its slow path (~0.3 ms a call, measured).
     """
 
     assignment: IntArray
@@ -91,8 +98,6 @@ class SimArrays(NamedTuple):
     slots: IntArray
     tables: IntArray
     cdfs: FloatArray
-    normals: Any
-    uniforms: Any
     order: IntArray
 
 
@@ -130,23 +135,71 @@ class StepBuffers(NamedTuple):
     total: FloatArray
 
 
-def empty_buffers(n_envs: int, n_vehicles: int) -> tuple[StepBuffers, Observation]:
-    """Uninitialised :class:`StepBuffers` and the scene's :class:`Observation` arrays."""
-    shape = (n_envs, n_vehicles)
+class StepBlocks(NamedTuple):
+    """The memory of one step's outputs: one block per kind, (k, B, N[, 5]).
 
-    def f() -> FloatArray:
-        return np.empty(shape)
+    :func:`step_views` names the rows (:class:`StepBuffers`, :class:`Observation`). A step
+    hands numba these seven arrays rather than the 26 named views: numba checks every
+    array of every argument at each call, which for the views cost more than a ring step
+    of 125 vehicles computes (measured: ~0.05 against ~0.04 ms).
+    """
 
-    def i() -> IntArray:
-        return np.empty(shape, np.int64)
+    floats: FloatArray  # (11, B, N)
+    ints: IntArray  # (4, B, N)
+    flags: BoolArray  # (3, B, N)
+    vbar_mps: FloatArray  # (B,)
+    per_vehicle: IntArray  # (2, B, N): states, lane positions
+    slot_ints: IntArray  # (3, B, N, 5): distance, motion, neighbour
+    slot_floats: FloatArray  # (2, B, N, 5): gap, closing speed
 
-    def b() -> BoolArray:
-        return np.empty(shape, np.bool_)
 
-    buffers = StepBuffers(
-        actions=i(), accel_mps2=f(), disp_m=f(), v_end_mps=f(), y_end_m=f(), lane_end=i(),
-        observed_actions=i(), blocked=b(), clamped=b(), collided=b(),
-        vbar_mps=np.empty(n_envs), y_m=f(), v_mps=f(), lane=i(), collision=f(), speed=f(),
-        distance=f(), effort=f(), total=f(),
+def empty_blocks(n_envs: int, n_vehicles: int) -> StepBlocks:
+    """Uninitialised :class:`StepBlocks` of B rings x N vehicles."""
+    per, slots = (n_envs, n_vehicles), (n_envs, n_vehicles, N_SLOTS)
+    return StepBlocks(
+        floats=np.empty((11, *per)), ints=np.empty((4, *per), np.int64),
+        flags=np.empty((3, *per), np.bool_), vbar_mps=np.empty(n_envs),
+        per_vehicle=np.empty((2, *per), np.int64), slot_ints=np.empty((3, *slots), np.int64),
+        slot_floats=np.empty((2, *slots)),
     )  # fmt: skip
-    return buffers, empty_observation(n_envs, n_vehicles)
+
+
+_N_OUT = len(StepBuffers._fields)
+
+
+@nb.njit(cache=True, nogil=True)
+def flat_views(blocks: StepBlocks) -> tuple[Any, ...]:
+    """The rows of :class:`StepBlocks` in the field order of :class:`StepBuffers`, then of
+    :class:`Observation`: the one place that says which row is which.
+
+    A plain tuple, because numba's parallel loops capture a plain tuple made in the
+    function, not a named one; :func:`step_views` names them.
+    """
+    f, i, b = blocks.floats, blocks.ints, blocks.flags
+    pv, si, sf = blocks.per_vehicle, blocks.slot_ints, blocks.slot_floats
+    return (
+        i[0], f[0], f[1], f[2], f[3], i[1], i[2], b[0], b[1], b[2], blocks.vbar_mps, f[4],
+        f[5], i[3], f[6], f[7], f[8], f[9], f[10],
+        pv[0], si[0], si[1], pv[1], sf[0], sf[1], si[2],
+    )  # fmt: skip
+
+
+@nb.njit(cache=True, nogil=True)
+def step_views(blocks: StepBlocks) -> tuple[StepBuffers, Observation]:
+    """The named rows of :class:`StepBlocks` (:func:`flat_views`).
+
+    Compiled for the kernels; from Python, ``step_views.py_func`` gives the same views
+    (numpy rows of the same memory).
+    """
+    v = flat_views(blocks)
+    return StepBuffers(*v[:_N_OUT]), Observation(*v[_N_OUT:])
+
+
+def named_views(views: tuple[Any, ...]) -> tuple[StepBuffers, Observation]:
+    """:func:`step_views` of a :func:`flat_views` tuple."""
+    return StepBuffers(*views[:_N_OUT]), Observation(*views[_N_OUT:])
+
+
+def empty_buffers(n_envs: int, n_vehicles: int) -> tuple[StepBuffers, Observation]:
+    """Uninitialised :class:`StepBuffers` and :class:`Observation` (views of new blocks)."""
+    return named_views(flat_views.py_func(empty_blocks(n_envs, n_vehicles)))

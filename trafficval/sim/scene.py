@@ -81,11 +81,12 @@ class Observation(NamedTuple):
 def empty_observation(n_envs: int, n_vehicles: int) -> Observation:
     """Uninitialised arrays of an :class:`Observation` of B rings x N vehicles."""
     per, slots = (n_envs, n_vehicles), (n_envs, n_vehicles, N_SLOTS)
+    states, lane_position = np.empty((2, *per), np.int64)
+    distance, motion, neighbour = np.empty((3, *slots), np.int64)
+    gap_m, closing_mps = np.empty((2, *slots))
     return Observation(
-        states=np.empty(per, np.int64), distance=np.empty(slots, np.int64),
-        motion=np.empty(slots, np.int64), lane_position=np.empty(per, np.int64),
-        gap_m=np.empty(slots), closing_mps=np.empty(slots),
-        neighbour=np.empty(slots, np.int64),
+        states=states, distance=distance, motion=motion, lane_position=lane_position,
+        gap_m=gap_m, closing_mps=closing_mps, neighbour=neighbour,
     )  # fmt: skip
 
 

@@ -67,11 +67,10 @@ class BatchedGenerator:
         self.generators = list(generators)
         kids = [g.spawn(2) for g in self.generators]
         self._kids = {"random": [k[0] for k in kids], "normal": [k[1] for k in kids]}
-        self.compiled = (
-            generator_list(self._kids["normal"]),
-            generator_list(self._kids["random"]),
-        )
-        """``(normals, uniforms)``: the children as numba typed lists, for the kernel."""
+        self.compiled = generator_list(self._kids["normal"] + self._kids["random"])
+        """The children as one numba typed list, for the kernel: env b's normals at b, its
+        uniforms at B + b (one list: numba recognises each typed list argument of a call
+        through a slow path, some microseconds)."""
 
     def _shape(self, size: Any) -> tuple[int, ...]:
         if isinstance(size, (int, np.integer)):
