@@ -102,3 +102,112 @@ def recovery(results: pd.DataFrame, *, n_limit: int = 5) -> Recovery:
         identified=identified,
         drivers=len(acc),
     )
+
+
+LOG_FLOOR = 1e-9
+"""Probability given to an action a model never takes, in :func:`bayes_identification`:
+one such step costs log(1e-9) = -20.7 nats, so a model is not ruled out by a single step
+the data record differently (a measurement or classification error), only outweighed."""
+
+
+@dataclass(frozen=True)
+class BayesIdentification:
+    """The likelihood-ratio classifier of drivers between known level models.
+
+    With the models that generated the data, picking the level of highest likelihood
+    is the Bayes-optimal rule under a uniform prior: no test using the same steps
+    identifies more drivers on average. Its accuracy is the information limit the
+    KS-based identification of :func:`recovery` is measured against.
+    """
+
+    confusion: pd.DataFrame  # rows true level, columns most likely level (driver counts)
+    identified: float  # share of drivers whose most likely level is the true one
+    drivers: int
+    log_likelihood: pd.DataFrame  # per driver (DRIVER_KEYS index), one column per level
+
+
+def bayes_identification(
+    steps: pd.DataFrame,
+    models: dict[int, np.ndarray],
+    truth: pd.DataFrame,
+    *,
+    floor: float = LOG_FLOOR,
+) -> BayesIdentification:
+    """Classify every driver of ``steps`` by the likelihood of its actions under each model.
+
+    Parameters
+    ----------
+    steps : DataFrame
+        Decision steps (:func:`trafficval.steps.decision_steps`): the driver keys,
+        ``state`` and ``action``.
+    models : dict of int to array, shape (S, 7)
+        Action probabilities by state of each level (rows summing to 1), e.g. the
+        observable models of the levels that generated the data.
+    truth : DataFrame
+        ``vehicle_id`` (and ``location``/``period`` if several) and ``true_level``
+        (:func:`trafficval.validate.read_truth`) or ``level`` (a ``truth.csv`` as
+        written); drivers without a level are left out.
+    floor : float, keyword-only
+        Probability of an action a model never takes (:data:`LOG_FLOOR`), in (0, 1).
+
+    Returns
+    -------
+    BayesIdentification
+
+    Raises
+    ------
+    ValueError
+        If there are no models, a table has the wrong shape, a state or action is out
+        of range, or ``floor`` is not in (0, 1).
+
+    Examples
+    --------
+    >>> import numpy as np, pandas as pd
+    >>> p0 = np.tile([0.9, 0.1, 0, 0, 0, 0, 0], (2, 1)); p1 = p0[:, ::-1].copy()
+    >>> steps = pd.DataFrame({"vehicle_id": [1, 1, 2], "state": [0, 1, 0], "action": [0, 0, 6]})
+    >>> truth = pd.DataFrame({"vehicle_id": [1, 2], "level": [0, 1]})
+    >>> bayes_identification(steps, {0: p0, 1: p1}, truth).identified
+    1.0
+    """
+    if not models:
+        raise ValueError("no models to classify between")
+    if not 0.0 < floor < 1.0:
+        raise ValueError(f"floor must be in (0, 1), got {floor}")
+    levels = sorted(models)
+    tables = [np.asarray(models[k], dtype=np.float64) for k in levels]
+    shape = tables[0].shape
+    if len(shape) != 2 or any(t.shape != shape for t in tables):
+        raise ValueError(f"models must all have shape (S, A); got {[t.shape for t in tables]}")
+    s = steps["state"].to_numpy(np.int64)
+    a = steps["action"].to_numpy(np.int64)
+    if s.size and (s.min() < 0 or s.max() >= shape[0] or a.min() < 0 or a.max() >= shape[1]):
+        raise ValueError(f"states must be in [0, {shape[0]}) and actions in [0, {shape[1]})")
+    keys = [k for k in DRIVER_KEYS if k in steps.columns]
+    logp = np.column_stack([np.log(np.maximum(t[s, a], floor)) for t in tables])
+    ll = (
+        pd.DataFrame(logp, columns=levels)
+        .groupby([steps[k].to_numpy() for k in keys], sort=True)
+        .sum()
+    )
+    ll.index.names = keys
+    tkeys = [k for k in keys if k in truth.columns]
+    t = truth.assign(**{k: truth[k].astype(str) for k in tkeys if k != "vehicle_id"})
+    col = "true_level" if "true_level" in t.columns else "level"
+    if col not in t.columns or "vehicle_id" not in t.columns:
+        raise ValueError("truth needs vehicle_id and true_level (read_truth) or level")
+    level_of = t.set_index(tkeys)[col]
+    idx = ll.index.to_frame(index=False)
+    for k in tkeys:
+        if k != "vehicle_id":
+            idx[k] = idx[k].astype(str)
+    true = pd.MultiIndex.from_frame(idx[tkeys]) if len(tkeys) > 1 else pd.Index(idx[tkeys[0]])
+    true_level = level_of.reindex(true).to_numpy()
+    known = ~pd.isna(true_level)
+    ll = ll[known]
+    true_level = true_level[known].astype(np.int64)
+    best = np.asarray(levels)[np.argmax(ll.to_numpy(), axis=1)] if len(ll) else np.zeros(0)
+    confusion = pd.crosstab(
+        pd.Series(true_level, name="true level"), pd.Series(best, name="most likely level")
+    ).reindex(index=levels, columns=levels, fill_value=0)
+    identified = float(np.mean(best == true_level)) if len(ll) else float("nan")
+    return BayesIdentification(confusion, identified, len(ll), ll)
