@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from trafficval.validate import DRIVER_KEYS
+from trafficval.validate import DRIVER_KEYS, true_levels
 
 ACCEPTANCE_TARGET = 0.90  # issue 5: the generating policy accepted in >= 90% of states
 
@@ -190,19 +190,15 @@ def bayes_identification(
         .sum()
     )
     ll.index.names = keys
-    tkeys = [k for k in keys if k in truth.columns]
-    t = truth.assign(**{k: truth[k].astype(str) for k in tkeys if k != "vehicle_id"})
-    col = "true_level" if "true_level" in t.columns else "level"
-    if col not in t.columns or "vehicle_id" not in t.columns:
+    if "true_level" not in truth.columns and "level" in truth.columns:
+        truth = truth.rename(columns={"level": "true_level"})
+    if "true_level" not in truth.columns or "vehicle_id" not in truth.columns:
         raise ValueError("truth needs vehicle_id and true_level (read_truth) or level")
-    level_of = t.set_index(tkeys)[col]
-    idx = ll.index.to_frame(index=False)
-    for k in tkeys:
-        if k != "vehicle_id":
-            idx[k] = idx[k].astype(str)
-    true = pd.MultiIndex.from_frame(idx[tkeys]) if len(tkeys) > 1 else pd.Index(idx[tkeys[0]])
-    true_level = level_of.reindex(true).to_numpy()
-    known = ~pd.isna(true_level)
+    # the validation's join of drivers to their level (same keys, same dtypes)
+    true_level = true_levels(ll.index.to_frame(index=False), truth).to_numpy(
+        dtype=np.float64, na_value=np.nan
+    )
+    known = ~np.isnan(true_level)
     ll = ll[known]
     true_level = true_level[known].astype(np.int64)
     best = np.asarray(levels)[np.argmax(ll.to_numpy(), axis=1)] if len(ll) else np.zeros(0)

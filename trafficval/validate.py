@@ -318,7 +318,7 @@ def _assemble(
     out["pvalue"] = pv
     out["rejected"] = pv <= config.alpha
     if truth is not None:
-        out["true_level"] = _true_levels(out, truth)
+        out["true_level"] = true_levels(out, truth)
     return out
 
 
@@ -643,7 +643,10 @@ def _factorize_drivers(df: pd.DataFrame) -> tuple[IntArray, pd.DataFrame]:
     return inv.ravel().astype(np.int64), drivers
 
 
-def _true_levels(results: pd.DataFrame, truth: pd.DataFrame) -> Any:
+def true_levels(results: pd.DataFrame, truth: pd.DataFrame) -> Any:
+    """The generating level (nullable ints) of each row's driver, from ``truth``
+    (:func:`read_truth`: ``vehicle_id``, optionally ``location``/``period``, and
+    ``true_level``); rows of drivers it does not name get <NA>."""
     keys = [k for k in DRIVER_KEYS if k in truth.columns]
     t = truth.copy()
     for k in keys:

@@ -60,9 +60,8 @@ from trafficval.sim.layout import (
     StepParams,
     VehicleState,
     empty_blocks,
-    flat_views,
-    named_views,
     step_views,
+    views_of,
 )
 from trafficval.spaces import Quantiser
 
@@ -279,8 +278,8 @@ def run_episode(
         raise ValueError(f"{cols.size} learners in the simulator, {learner.n_traces} traces")
     state = sim.kernel_state()
     blocks0, blocks1 = (empty_blocks(sim.n_envs, sim.n_vehicles) for _ in range(2))
-    out0, scene0 = named_views(flat_views.py_func(blocks0))
-    out1, scene1 = named_views(flat_views.py_func(blocks1))
+    out0, scene0 = views_of(blocks0)
+    out1, scene1 = views_of(blocks1)
     out1.y_m[:], out1.v_mps[:], out1.lane[:] = sim.y, sim.v, sim.lane
     scene1.states[:] = sim.observation.states
     lt = learner.kernel_tables(room_steps=n_steps)

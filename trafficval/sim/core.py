@@ -42,9 +42,8 @@ from trafficval.sim.layout import (
     StepBuffers,
     VehicleState,
     empty_blocks,
-    flat_views,
-    named_views,
     step_parameters,
+    views_of,
 )
 from trafficval.sim.level0 import Level0Driver
 from trafficval.sim.reward import RewardTerms
@@ -439,7 +438,7 @@ class BatchedSim:
             )  # fmt: skip
         if status:
             raise step_error(status)
-        return named_views(flat_views.py_func(blocks))
+        return views_of(blocks)
 
     def _arrays(self) -> SimArrays:
         """:meth:`kernel_state`, whatever the drivers (with no compiled drivers the

@@ -188,18 +188,19 @@ def flat_views(blocks: StepBlocks) -> tuple[Any, ...]:
 def step_views(blocks: StepBlocks) -> tuple[StepBuffers, Observation]:
     """The named rows of :class:`StepBlocks` (:func:`flat_views`).
 
-    Compiled for the kernels; from Python, ``step_views.py_func`` gives the same views
-    (numpy rows of the same memory).
+    Compiled for the kernels; from Python use :func:`views_of` (the same views as numpy
+    rows, without boxing 26 arrays out of the compiled code).
     """
     v = flat_views(blocks)
     return StepBuffers(*v[:_N_OUT]), Observation(*v[_N_OUT:])
 
 
-def named_views(views: tuple[Any, ...]) -> tuple[StepBuffers, Observation]:
-    """:func:`step_views` of a :func:`flat_views` tuple."""
+def views_of(blocks: StepBlocks) -> tuple[StepBuffers, Observation]:
+    """:func:`step_views` in Python: numpy rows of ``blocks`` named by :func:`flat_views`."""
+    views = flat_views.py_func(blocks)
     return StepBuffers(*views[:_N_OUT]), Observation(*views[_N_OUT:])
 
 
 def empty_buffers(n_envs: int, n_vehicles: int) -> tuple[StepBuffers, Observation]:
     """Uninitialised :class:`StepBuffers` and :class:`Observation` (views of new blocks)."""
-    return named_views(flat_views.py_func(empty_blocks(n_envs, n_vehicles)))
+    return views_of(empty_blocks(n_envs, n_vehicles))
