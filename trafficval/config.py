@@ -30,6 +30,10 @@ FRAME_S = 0.1  # NGSIM frame period (10 Hz)
 DPI_RANGE = (20, 1200)  # report.dpi bounds (dots per inch)
 
 
+NOISE_MODELS = ("ngsim", "none")  # synth.noise
+MODEL_KINDS = ("observable", "chosen")  # validate.models
+MODEL_TRAFFIC = ("mixture", "previous")  # synth.model_traffic
+
 _MOVED = {"sim.n_lanes": "spaces.n_lanes"}
 """Settings that moved to another section (the message says where)."""
 
@@ -45,7 +49,7 @@ class SpacesConfig:
     close_m: float = 11.0
     far_m: float = 27.0
     sight_m: float = 45.0
-    stable_mps: float = 0.1
+    stable_mps: float = 0.5
     maintain_mps2: float = 0.25
     hard_mps2: float = 3.0
     lane_position: bool = True
@@ -82,9 +86,23 @@ class IngestConfig:
     accel_source: str = "velocity"
     modelled_lanes: tuple[int, ...] = (1, 2, 3, 4, 5)
     cache: bool = True
+    censor_edges: bool = True
+    kinematics: str = "savgol"
+    smooth_window_frames: int = 13
+    smooth_order: int = 3
 
     def __post_init__(self) -> None:
-        _positive(self, "ingest", "step_frames")
+        _positive(self, "ingest", "step_frames", "smooth_window_frames")
+        _nonnegative(self, "ingest", "smooth_order")
+        if self.kinematics not in ("savgol", "raw"):
+            raise ConfigError(
+                f"ingest.kinematics must be 'savgol' or 'raw', got {self.kinematics!r}"
+            )
+        w, k = self.smooth_window_frames, self.smooth_order
+        if self.kinematics == "savgol" and (w % 2 == 0 or w <= k):
+            raise ConfigError(
+                f"ingest.smooth_window_frames must be odd and > smooth_order, got {w} and {k}"
+            )
         if self.accel_source not in ("velocity", "v_acc"):
             raise ConfigError(
                 f"ingest.accel_source must be 'velocity' or 'v_acc', got {self.accel_source!r}"
@@ -279,13 +297,20 @@ class ValidateConfig:
     whose statistic comes from the raw counts.
     """
 
-    method: str = "conover"
+    method: str = "exact"
     alpha: float = 0.05
     n_limits: tuple[int, ...] = (1, 3, 5)
     floor: float = 0.01
     floor_driver: bool = True
+    models: str = "observable"
+    min_model_visits: int = 50
 
     def __post_init__(self) -> None:
+        if self.models not in MODEL_KINDS:
+            raise ConfigError(
+                f"validate.models must be one of {list(MODEL_KINDS)}, got {self.models!r}"
+            )
+        _nonnegative(self, "validate", "min_model_visits")
         if self.method not in ("conover", "exact"):
             raise ConfigError(f"validate.method must be 'conover' or 'exact', got {self.method!r}")
         if not 0.0 < self.alpha < 1.0:
@@ -294,6 +319,36 @@ class ValidateConfig:
             raise ConfigError(f"validate.n_limits must be >= 1, got {list(self.n_limits)}")
         if not 0.0 <= self.floor < 1.0 / 7.0:
             raise ConfigError(f"validate.floor must be in [0, 1/7), got {self.floor}")
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Synthetic traffic shaped like NGSIM, and the observable models made from it.
+
+    The same settings make ``trafficval synth``'s files and the observable models of
+    every level (:mod:`trafficval.observable`): the models are what such a file
+    would show of each level, so a synthetic file tests exactly the real-data path.
+    """
+
+    window_m: float = 640.0
+    ring_m: float = 1800.0
+    noise: str = "ngsim"
+    minutes: float = 10.0
+    envs: int = 4
+    model_minutes: float = 10.0
+    model_envs: int = 8
+    model_traffic: str = "mixture"
+
+    def __post_init__(self) -> None:
+        _nonnegative(self, "synth", "window_m")
+        _positive(self, "synth", "ring_m", "minutes", "envs", "model_minutes", "model_envs")
+        if self.noise not in NOISE_MODELS:
+            raise ConfigError(f"synth.noise must be one of {list(NOISE_MODELS)}, got {self.noise!r}")
+        if self.model_traffic not in MODEL_TRAFFIC:
+            raise ConfigError(
+                f"synth.model_traffic must be one of {list(MODEL_TRAFFIC)}, "
+                f"got {self.model_traffic!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -323,6 +378,7 @@ class Config:
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     validate: ValidateConfig = field(default_factory=ValidateConfig)
+    synth: SynthConfig = field(default_factory=SynthConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
 
     def __post_init__(self) -> None:

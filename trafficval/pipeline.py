@@ -17,15 +17,18 @@ what was made before with the same settings, and records what it did:
 ``<out>/index.html``, ``summary.md``, figures and tables
     the report.
 
+Real data and the demo run one path. The drivers' actions are tested against each
+level's *observable* action distribution (``validate.models = "observable"``,
+:mod:`trafficval.observable`): the level simulated, recorded through a 640 m
+window with NGSIM's measurement noise and ingested by the data's own code, in a
+simulation independent of everything else (seed ``train.seed + 2``), saved in
+``<out>/models/``. ``validate.models = "chosen"`` tests against the policy tables
+instead (the paper's literal procedure).
+
 ``--demo`` first writes synthetic traffic from a known mixture of the level-0..3
-drivers (:mod:`trafficval.synth`) into ``<out>/synthetic/`` and runs on it, so
-the report also carries the recovery proof. The synthetic drivers are then tested
-against each level's *observable* action distribution in that traffic, estimated
-from a second, independent synthetic run (:func:`trafficval.synth.observable_models`):
-a policy gives the action a driver chooses, the data show what it did, and the two
-differ where the physics intervenes (a driver at the speed limit who "accelerates"
-is seen to maintain). Unless set, the test is the exact one, for which the
-recovery criteria are stated.
+drivers, recorded the same way (:mod:`trafficval.synth`), into ``<out>/synthetic/``
+and runs the real-data path on it, so the report carries the recovery proof of
+exactly what users run on real data.
 """
 
 from __future__ import annotations
@@ -46,8 +49,6 @@ from trafficval.config import Config
 from trafficval.policy import RUN_ID, Policy
 
 DATA_SUFFIXES = (".txt", ".csv", ".zip", ".gz", ".bz2")
-DEMO_MINUTES = 10.0
-DEMO_ENVS = 4
 CACHE_MANIFEST = "SHA256SUMS"
 """Checksums of a policy-cache entry (``sha256sum -c`` format), written last."""
 
@@ -288,6 +289,28 @@ def _save_models(models: Mapping[int, Policy], trained: Path, directory: Path) -
     return directory
 
 
+def make_observable_models(trained: Path, config: Config, directory: Path) -> Path:
+    """The observable models of the levels in ``trained`` (and level 0), saved in ``directory``.
+
+    Seed ``train.seed + 2``: independent of the demo's synthetic data (``+ 1``) and of
+    the training. How well the ingest recovered the simulated truth on the model's
+    own recording (:class:`trafficval.observable.Agreement`) is kept in each model's
+    metadata for the report.
+    """
+    from trafficval.observable import observable_models
+    from trafficval.synth import load_level_policies
+
+    levels = [0, *range(1, config.train.levels + 1)]
+    generating = load_level_policies(trained, levels, config)
+    om = observable_models(generating, config, seed=config.train.seed + 2)
+    extra = {"agreement": om.agreement.as_dict(), "model_steps_all": om.steps,
+             "excluded": om.excluded}  # fmt: skip
+    models = {
+        k: replace(m, metadata={**m.metadata, **extra}) for k, m in om.models.items()
+    }
+    return _save_models(models, trained, directory)
+
+
 def _add_level0(directory: Path, config: Config) -> None:
     """Save the level-0 rule beside the trained levels (it drives part of the demo).
 
@@ -352,33 +375,16 @@ def run(
         _add_level0(policies, config)
         done()
         done = stage("synthesize")
-        from trafficval.synth import load_level_policies, observable_models, synthesize
+        from trafficval.synth import load_level_policies, synthesize
 
         levels = [0, *range(1, config.train.levels + 1)]
-        generating = load_level_policies(policies, levels, config)
         syn = synthesize(
             out_dir / "synthetic",
-            generating,
+            load_level_policies(policies, levels, config),
             config,
-            minutes=DEMO_MINUTES,
-            envs=DEMO_ENVS,
             seed=config.train.seed + 1,
         )
         summary.data, summary.truth = [syn.trajectories], syn.truth
-        done()
-        done = stage("observable models")
-        policies = _save_models(
-            observable_models(
-                generating, config, minutes=DEMO_MINUTES, envs=DEMO_ENVS,
-                seed=config.train.seed + 2,
-            ),
-            policies,
-            out_dir / "models",
-        )  # fmt: skip
-        summary.notes.append(
-            ("models", f"observable action distributions of levels {levels} from an "
-             "independent synthetic run (see the report)")
-        )  # fmt: skip
         done()
     else:
         paths = [Path(p) for p in data] if data else find_data()
@@ -402,7 +408,20 @@ def run(
         policies, summary.policies_reused = ensure_trained(
             config, out_dir, retrain=retrain, progress=train_progress
         )
+        _add_level0(policies, config)
         done()
+
+    if config.validate.models == "observable":
+        done = stage("observable models")
+        policies = make_observable_models(policies, config, out_dir / "models")
+        summary.notes.append(
+            ("models", f"observable action distributions of levels 0..{config.train.levels} "
+             f"({config.synth.model_traffic} traffic; see the report)")
+        )  # fmt: skip
+        done()
+    else:
+        summary.notes.append(("models", "policy tables: chosen actions (the paper's literal "
+                              "procedure)"))  # fmt: skip
 
     done = stage("validate")
     validation = validate_files(

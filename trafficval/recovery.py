@@ -23,7 +23,11 @@ import pandas as pd
 
 from trafficval.validate import DRIVER_KEYS, true_levels
 
-ACCEPTANCE_TARGET = 0.90  # issue 5: the generating policy accepted in >= 90% of states
+ACCEPTANCE_TARGET = 0.90  # the generating level accepted in >= 90% of compared states
+UNIFORM_MARGIN = 0.10  # ... and >= 10 points more often than the uniform baseline
+IDENTIFY_TARGET = 0.50  # drivers identified, among those with >= IDENTIFY_MIN_STATES
+IDENTIFY_MIN_STATES = 3  # states compared for every level
+BAYES_GAP = 0.10  # identification within 10 points of the Bayes-optimal classifier
 
 
 @dataclass(frozen=True)
@@ -38,7 +42,9 @@ class Recovery:
     true_rejection: float  # 1 - acceptance, for the comparison with the baseline
     confusion: pd.DataFrame  # rows true level, columns best-accepted level (driver counts)
     identified: float  # share of drivers whose best-accepted level is the true one
-    drivers: int  # drivers with at least one state compared for every level
+    drivers: int  # drivers with at least min_states states compared for every level
+    min_states: int = 1
+    driver_keys: pd.DataFrame | None = None  # those drivers (DRIVER_KEYS columns)
 
     def rows(self) -> list[tuple[str, str]]:
         return [
@@ -56,8 +62,15 @@ def has_truth(results: pd.DataFrame) -> bool:
     return "true_level" in results.columns and bool(results["true_level"].notna().any())
 
 
-def recovery(results: pd.DataFrame, *, n_limit: int = 5) -> Recovery:
-    """Recovery figures of a results table with ``true_level`` (see the module doc)."""
+def recovery(results: pd.DataFrame, *, n_limit: int = 5, min_states: int = 1) -> Recovery:
+    """Recovery figures of a results table with ``true_level`` (see the module doc).
+
+    The identification counts drivers with at least ``min_states`` states compared
+    for every level (:data:`IDENTIFY_MIN_STATES` for the targets): a driver seen in
+    one state has no level to be identified by.
+    """
+    if min_states < 1:
+        raise ValueError(f"min_states must be >= 1, got {min_states}")
     if not has_truth(results):
         raise ValueError("results have no true_level column: not a run with known drivers")
     r = results[(results["n_limit"] == n_limit) & results["true_level"].notna()]
@@ -76,6 +89,8 @@ def recovery(results: pd.DataFrame, *, n_limit: int = 5) -> Recovery:
     # states compared for every level, per driver: a fair race between the levels
     n_models = lv.groupby(keys, observed=True)["level"].transform("nunique")
     common = lv[n_models == len(levels)]
+    n_common = common.groupby(list(DRIVER_KEYS), observed=True)["state"].transform("nunique")
+    common = common[n_common >= min_states]
     g = common.assign(acc=~common["rejected"]).groupby(
         [*DRIVER_KEYS, "true_level", "level"], observed=True
     )
@@ -88,7 +103,9 @@ def recovery(results: pd.DataFrame, *, n_limit: int = 5) -> Recovery:
             pd.Series(true, name="true level"), pd.Series(best.to_numpy(), name="best level")
         ).reindex(index=levels, columns=levels, fill_value=0)
         identified = float(np.mean(best.to_numpy() == true))
+        driver_keys = acc.index.to_frame(index=False)[list(DRIVER_KEYS)]
     else:
+        driver_keys = pd.DataFrame(columns=list(DRIVER_KEYS))
         confusion = pd.DataFrame(0, index=levels, columns=levels)
         identified = float("nan")
     return Recovery(
@@ -101,6 +118,8 @@ def recovery(results: pd.DataFrame, *, n_limit: int = 5) -> Recovery:
         confusion=confusion,
         identified=identified,
         drivers=len(acc),
+        min_states=min_states,
+        driver_keys=driver_keys,
     )
 
 

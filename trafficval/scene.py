@@ -169,3 +169,59 @@ def find_neighbours(
         else:
             closing[sel, slot] = v[other[valid]] - v[sel]
     return Neighbours(index, gap, closing)
+
+
+def section_edges(group: npt.ArrayLike, y_m: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """The recorded road's ends at each row's instant: the first and last position in its group.
+
+    A trajectory file shows a road only as far as its vehicles: at an instant, nothing
+    is known beyond the rearmost and the frontmost recorded vehicle (of any lane).
+    On a full NGSIM file that is the study section, to within a vehicle spacing; on
+    a short scene, the scene.
+    """
+    g = np.asarray(group, dtype=np.int64)
+    y = np.asarray(y_m, dtype=np.float64)
+    if g.shape != y.shape or g.ndim != 1:
+        raise ValueError("group and y_m must be 1-D arrays of the same length")
+    if g.size == 0:
+        return np.empty(0), np.empty(0)
+    codes, inverse = np.unique(g, return_inverse=True)
+    lo = np.full(codes.size, np.inf)
+    hi = np.full(codes.size, -np.inf)
+    np.minimum.at(lo, inverse, y)
+    np.maximum.at(hi, inverse, y)
+    return lo[inverse], hi[inverse]
+
+
+def censored_slots(
+    index: npt.ArrayLike,
+    y_m: npt.ArrayLike,
+    lo_m: npt.ArrayLike,
+    hi_m: npt.ArrayLike,
+    sight_m: float,
+) -> npt.NDArray[np.bool_]:
+    """Slots that cannot be observed, shape (n, 5): empty, and the sight range leaves the road.
+
+    An empty slot means "nobody within sight" only where the recorded road covers the
+    sight range; past the section's end a neighbour may be there unrecorded, so its
+    distance and motion classes are unknown. A slot with a recorded vehicle (at any
+    gap) is never censored: the road reaches at least that far.
+
+    Parameters
+    ----------
+    index : array of int, shape (n, 5)
+        :attr:`Neighbours.index` (-1: no vehicle recorded in the slot).
+    y_m, lo_m, hi_m : array of float, shape (n,)
+        The ego's position and the road's recorded ends at its instant
+        (:func:`section_edges`).
+    sight_m : float
+        The sight range of the state space.
+    """
+    idx = np.asarray(index, dtype=np.int64)
+    y = np.asarray(y_m, dtype=np.float64)
+    empty = idx < 0
+    ahead = np.array([a for _, _, a in SLOT_GEOMETRY])
+    front_cut = (y + sight_m > np.asarray(hi_m, dtype=np.float64))[:, None]
+    rear_cut = (y - sight_m < np.asarray(lo_m, dtype=np.float64))[:, None]
+    out: npt.NDArray[np.bool_] = empty & np.where(ahead[None, :], front_cut, rear_cut)
+    return out

@@ -6,10 +6,12 @@ period) runs on the global frame clock, from frame ``k * step_frames`` to
 simulated ones do. For each step the *state* is quantised from the scene at the
 start frame and the *action* is classified from what the driver did over the step:
 a lane change if the lane id differs between the end and the start (to a lower id:
-left), otherwise the mean acceleration over the step, ``(v_end - v_start) / 1 s``
-(``ingest.accel_source = "velocity"``, the default: it is the exact mean of the
-acceleration and does not suffer from NGSIM's clipping of ``v_Acc`` at
-+-11.2 ft/s^2) or the mean of the frames' ``v_Acc`` (``"v_acc"``).
+left), otherwise the mean acceleration over the step, ``(v_end - v_start) / 1 s``.
+Positions and speeds are, by default (``ingest.kinematics = "savgol"``), those of a
+local cubic fit of the positions (:func:`trafficval.kinematics.smooth_positions`):
+NGSIM's frame noise would otherwise decide many action and motion classes. With
+``"raw"`` they are the file's own, and ``ingest.accel_source = "v_acc"`` takes the
+mean of the frames' ``v_Acc`` instead (clipped by NGSIM at +-11.2 ft/s^2).
 
 A step is used only if the driver has every frame of it and stays on a modelled
 lane (1-5 on US-101) throughout. Excluded steps are counted by reason:
@@ -19,7 +21,10 @@ lane (1-5 on US-101) throughout. Excluded steps are counted by reason:
 * ``missing_frames``: a step whose frames are not all present;
 * ``off_mainline``: the ego is on a lane that is not modelled (US-101 lanes 6-8:
   auxiliary lane, on-ramp, off-ramp) at some frame of the step, i.e. it is
-  there or enters or leaves it. Vehicles on those lanes are not neighbours either.
+  there or enters or leaves it. Vehicles on those lanes are not neighbours either;
+* ``censored_edge`` (``ingest.censor_edges``): a neighbour slot at the step's start
+  is empty while its sight range reaches past the recorded road's end
+  (:func:`trafficval.scene.censored_slots`): the state is unknown, not "absent".
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ import numpy as np
 import pandas as pd
 
 from trafficval.config import FRAME_S, Config
-from trafficval.scene import find_neighbours
+from trafficval.scene import censored_slots, find_neighbours, section_edges
 from trafficval.spaces import SLOT_NAMES, classify_action, observe
 
 STEP_COLUMNS: tuple[str, ...] = (
@@ -42,7 +47,7 @@ STEP_COLUMNS: tuple[str, ...] = (
     "state", "accel_mps2", "action", "v_mps", "front_gap_m", "front_closing_mps",
 )  # fmt: skip
 EXCLUSION_REASONS: tuple[str, ...] = (
-    "partial_first", "partial_last", "missing_frames", "off_mainline",
+    "partial_first", "partial_last", "missing_frames", "off_mainline", "censored_edge",
 )  # fmt: skip
 
 
@@ -104,6 +109,7 @@ def decision_steps(frames: pd.DataFrame, config: Config) -> tuple[pd.DataFrame, 
     frame = frames["frame"].to_numpy(np.int64)
     lane = frames["lane"].to_numpy(np.int64)
     v = frames["v_mps"].to_numpy(np.float64)
+    y = frames["y_m"].to_numpy(np.float64)
     lp_code = loc_codes.astype(np.int64) * len(per_uniques) + per_codes
     # track boundaries: rows sorted by (location, period, vehicle, frame)
     new_track = np.ones(n, dtype=bool)
@@ -119,6 +125,14 @@ def decision_steps(frames: pd.DataFrame, config: Config) -> tuple[pd.DataFrame, 
     order_ok = np.all((np.diff(frame) > 0) | new_track[1:])
     if not order_ok:
         raise ValueError("frame table must be sorted by location, period, vehicle and frame")
+    if config.ingest.kinematics == "savgol":
+        from trafficval.kinematics import smooth_positions
+
+        kin = smooth_positions(
+            track_id, frame, y, window_frames=config.ingest.smooth_window_frames,
+            order=config.ingest.smooth_order, v_fallback_mps=v,
+        )  # fmt: skip
+        y, v = kin.y_m, kin.v_mps
 
     lane_table = np.zeros(max(int(lane.max()), *config.ingest.modelled_lanes) + 1, dtype=bool)
     lane_table[list(config.ingest.modelled_lanes)] = True
@@ -153,14 +167,26 @@ def decision_steps(frames: pd.DataFrame, config: Config) -> tuple[pd.DataFrame, 
     is_query = np.zeros(cand.size, dtype=bool)
     pos_in_cand = np.searchsorted(cand, start)
     is_query[pos_in_cand] = True
-    nb = find_neighbours(group, lane[cand], frames["y_m"].to_numpy(np.float64)[cand], v[cand],
-                         query=is_query)  # fmt: skip
+    nb = find_neighbours(group, lane[cand], y[cand], v[cand], query=is_query)
     gap = nb.gap_m[pos_in_cand]
     closing = nb.closing_mps[pos_in_cand]
+    if config.ingest.censor_edges:
+        at_decision = np.flatnonzero(frame % step == 0)  # every lane: the road's extent
+        lo, hi = section_edges(
+            lp_code[at_decision] * (int(frame.max()) + 1) + frame[at_decision], y[at_decision]
+        )
+        pos_dec = np.searchsorted(at_decision, start)
+        y_start = y[start]
+        cut = censored_slots(
+            nb.index[pos_in_cand], y_start, lo[pos_dec], hi[pos_dec], config.spaces.sight_m
+        ).any(axis=1)
+        stats.excluded["censored_edge"] = int(cut.sum())
+        start, end = start[~cut], end[~cut]
+        gap, closing = gap[~cut], closing[~cut]
     d, m, lpos, state = observe(gap, closing, lane[start], config.spaces)
 
     dt = step * FRAME_S
-    if config.ingest.accel_source == "velocity":
+    if config.ingest.accel_source == "velocity" or config.ingest.kinematics == "savgol":
         accel = (v[end] - v[start]) / dt
     else:
         csum = np.concatenate([[0.0], np.cumsum(frames["a_mps2"].to_numpy(np.float64))])

@@ -1,23 +1,28 @@
 """Synthetic NGSIM data with a known answer: traffic of a known mixture of level-k drivers.
 
-The recovery proof of the pipeline: simulate US-101-like ring traffic whose
-drivers follow level-0..3 in known proportions, export it in the FHWA NGSIM
-layout with ``truth.csv`` (vehicle id -> level), and run the very same
-ingest -> validate -> report path on it as on real data. If the pipeline is
-right, each synthetic driver's generating policy is accepted in most of its
-states and the uniform baseline is not (see ``tests/test_recovery.py``).
+The recovery proof of the pipeline: simulate US-101-like traffic whose drivers
+follow level-0..3 in known proportions, record it as NGSIM would, write it in the
+FHWA layout with ``truth.csv`` (vehicle id -> level), and run the very same
+ingest -> validate -> report path on it as on real data (see
+``tests/test_recovery.py``).
 
-Each simulated driver is a slot of a ring of ``sim.n_vehicles`` vehicles;
-``envs`` rings are laid end to end in one file, so a run of ``minutes`` minutes
-has ``envs * n_vehicles`` drivers (plus re-placed colliders under new ids), each
-with up to ``60 * minutes`` decision steps: far longer tracks than NGSIM's
-~50 s per vehicle, so the per-driver, per-state tests have data.
+"As NGSIM would" (the default, ``synth.window_m = 640``): rings of
+``synth.ring_m`` at the training density, of which a camera records the first
+640 m (:mod:`trafficval.sim.window`: a new vehicle id per passage, tracks of
+~30-60 s, nothing beyond the section's ends), with NGSIM's measurement noise on
+positions and speeds (``synth.noise``, :mod:`trafficval.measurement`). The file is
+gzipped (``synthetic-us101.txt.gz``). :func:`trafficval.observable.record` makes
+these recordings, for the files and for the observable models alike.
+
+``synth.window_m = 0`` writes the whole training ring instead, noise-free
+(``synthetic-us101.txt``: one id per driver, tracks of the whole run, ghost rows
+across the seam; :func:`trafficval.sim.export.export_run`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +36,43 @@ from trafficval.sim.drivers import driver_for, mixture_assignment
 from trafficval.sim.export import ExportSummary, export_run
 
 TRAJECTORIES_NAME = "synthetic-us101.txt"
+WINDOW_NAME = "synthetic-us101.txt.gz"
 TRUTH_NAME = "truth.csv"
+
+
+@dataclass(frozen=True)
+class RecordingSummary:
+    """Counts of a windowed, noised synthetic file (what the CLI prints)."""
+
+    path: str
+    steps: int
+    envs: int
+    vehicles: int
+    rows: int
+    passages: int
+    window_m: float
+    ring_m: float
+    noise: str
+    collisions: int
+    agreement: dict[str, Any]
+    truth_path: str
+    meta_path: str
+
+    def rows_for_print(self) -> list[tuple[str, Any]]:
+        a = self.agreement
+        return [
+            ("trajectories", self.path),
+            ("steps x rings x vehicles", f"{self.steps:,} x {self.envs} x {self.vehicles}"),
+            ("window", f"{self.window_m:g} m of a {self.ring_m:g} m ring"),
+            ("rows", f"{self.rows:,}"),
+            ("passages (vehicle ids)", f"{self.passages:,}"),
+            ("noise", self.noise),
+            ("collisions (vehicle-steps, whole ring)", f"{self.collisions:,}"),
+            ("ingested = true action class", f"{a['action']:.1%} of {a['steps']:,} steps"),
+            ("ingested = true state", f"{a['state']:.1%}"),
+            ("truth", self.truth_path),
+            ("metadata", self.meta_path),
+        ]
 
 
 @dataclass(frozen=True)
@@ -41,7 +82,7 @@ class SynthResult:
     trajectories: Path
     truth: Path
     levels: tuple[int, ...]
-    summary: ExportSummary
+    summary: ExportSummary | RecordingSummary
 
 
 def load_level_policies(
@@ -109,8 +150,8 @@ def synthesize(
     policies: Mapping[int, Policy | None],
     config: Config,
     *,
-    minutes: float = 10.0,
-    envs: int = 4,
+    minutes: float | None = None,
+    envs: int | None = None,
     seed: int = 2019,
     weights: Sequence[float] | None = None,
     on_step: Callable[[int], None] | None = None,
@@ -120,25 +161,30 @@ def synthesize(
     Parameters
     ----------
     out_dir : path
-        Folder for ``synthetic-us101.txt`` (FHWA whitespace layout), its
-        ``.meta.json`` sidecar and ``truth.csv``.
+        Folder for the trajectories (FHWA whitespace layout), their ``.meta.json``
+        sidecar and ``truth.csv``.
     policies : mapping level -> Policy or None
         The generating models; ``None`` is the level-0 rule.
     config : Config
-        Settings (``sim``, ``spaces``, ``reward`` are used).
-    minutes : float
-        Simulated time; one decision step per ``sim.step_s``.
-    envs : int
-        Independent rings of ``sim.n_vehicles`` drivers each.
+        Settings (``sim``, ``spaces``, ``reward``, ``ingest`` and ``synth``).
+    minutes : float, optional
+        Simulated time (default ``synth.minutes``); one decision step per ``sim.step_s``.
+    envs : int, optional
+        Independent rings (default ``synth.envs``).
     seed : int
-        Root seed of the simulation and of the driver assignment.
+        Root seed of the simulation, the driver assignment and the noise.
     weights : sequence of float, optional
         Share of each level (in ``sorted(policies)`` order); equal by default.
     """
+    minutes = config.synth.minutes if minutes is None else minutes
+    envs = config.synth.envs if envs is None else envs
     if not minutes > 0:
         raise ValueError(f"minutes must be > 0, got {minutes}")
-    sim, levels, w = mixture_sim(policies, config, envs=envs, seed=seed, weights=weights)
     out = Path(out_dir)
+    if config.synth.window_m > 0:
+        return _synthesize_window(out, policies, config, minutes=minutes, envs=envs,
+                                  seed=seed, weights=weights, on_step=on_step)  # fmt: skip
+    sim, levels, w = mixture_sim(policies, config, envs=envs, seed=seed, weights=weights)
     out.mkdir(parents=True, exist_ok=True)
     n_steps = max(1, round(minutes * 60.0 / config.sim.step_s))
     meta = {
@@ -167,6 +213,59 @@ def synthesize(
     return SynthResult(out / TRAJECTORIES_NAME, out / TRUTH_NAME, levels, summary)
 
 
+def _synthesize_window(
+    out: Path,
+    policies: Mapping[int, Policy | None],
+    config: Config,
+    *,
+    minutes: float,
+    envs: int,
+    seed: int,
+    weights: Sequence[float] | None,
+    on_step: Callable[[int], None] | None,
+) -> SynthResult:
+    """:func:`synthesize` through the observation window and the measurement model."""
+    import json
+
+    from trafficval.artifacts import write_text_atomic
+    from trafficval.observable import agreement, ingest_recording, record
+    from trafficval.sim.export import BASE_TIME_MS
+    from trafficval.sim.window import write_fhwa
+
+    rec = record(policies, config, envs=envs, minutes=minutes, seed=seed, weights=weights,
+                 on_step=on_step)  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / WINDOW_NAME
+    rows = write_fhwa(rec.frames, path, base_time_ms=BASE_TIME_MS)
+    write_text_atomic(out / TRUTH_NAME, rec.truth.to_csv(index=False))
+    agree = agreement(ingest_recording(rec, config)[0]).as_dict()
+    T, B, N = rec.run.y.shape
+    meta_path = out / (WINDOW_NAME.removesuffix(".txt.gz") + ".meta.json")
+    summary = RecordingSummary(
+        path=str(path), steps=T, envs=B, vehicles=N, rows=rows, passages=rec.window.passages,
+        window_m=rec.window.window_m, ring_m=rec.window.ring_m, noise=rec.noise,
+        collisions=int(rec.run.collided.sum()), agreement=agree,
+        truth_path=str(out / TRUTH_NAME), meta_path=str(meta_path),
+    )  # fmt: skip
+    meta = provenance(
+        kind="synthetic-ngsim-recording",
+        synthetic=True,
+        synth={
+            "levels": list(rec.levels), "weights": rec.weights, "minutes": minutes,
+            "envs": envs, "seed": seed, "window_m": rec.window.window_m,
+            "ring_m": rec.window.ring_m, "noise": rec.noise,
+            "policies": {
+                str(k): ({} if p is None else {"name": p.label, **_policy_identity(p)})
+                for k, p in policies.items()
+            },
+        },
+        summary=asdict(summary),
+        config=config.to_dict(),
+    )  # fmt: skip
+    write_text_atomic(meta_path, json.dumps(meta, indent=2, sort_keys=True, default=str))
+    return SynthResult(path, out / TRUTH_NAME, rec.levels, summary)
+
+
 def _policy_identity(policy: Policy) -> dict[str, object]:
     md = policy.metadata
     keep = ("level", "seed", "config_digest", "trafficval_version", "learner_steps")
@@ -191,68 +290,3 @@ def ensure_policies(
             cfg = replace(config, train=replace(config.train, levels=top))
             train_levels(cfg, d, progress=progress)
     return load_level_policies(d, levels, config)
-
-
-def observable_models(
-    policies: Mapping[int, Policy | None],
-    config: Config,
-    *,
-    minutes: float = 10.0,
-    envs: int = 4,
-    seed: int = 2020,
-    weights: Sequence[float] | None = None,
-) -> dict[int, Policy]:
-    """Each level's *observable* action distribution in a synthetic traffic mix.
-
-    A policy gives the action a driver chooses; the data show what it did. The two
-    differ where the physics intervenes: a driver at the 88 km/h limit who
-    "accelerates" is seen to maintain. So the model a synthetic driver of level k
-    must be tested against is policy k *and* the physics of that traffic: the
-    distribution of the data classifier's action per state, over every level-k
-    driver of an independent simulation of the same mixture (another seed, so the
-    tested data are not used to build their own model). Steps that end in a
-    collision are left out, as the ingest leaves them out. States never seen get
-    the policy's own distribution and no visits (so the visit filter skips them).
-    """
-    from trafficval.sim.export import simulate
-    from trafficval.spaces import N_ACTIONS, StateSpace
-
-    sim, levels, w = mixture_sim(policies, config, envs=envs, seed=seed, weights=weights)
-    run = simulate(sim, max(1, round(minutes * 60.0 / config.sim.step_s)))
-    size = StateSpace(config.spaces).size
-    keep = ~run.collided
-    level = np.broadcast_to(run.levels[None], run.states.shape)[keep]
-    state, action = run.states[keep], run.observed[keep]
-    models: dict[int, Policy] = {}
-    for k in levels:
-        sel = level == k
-        counts = np.bincount(
-            state[sel] * N_ACTIONS + action[sel], minlength=size * N_ACTIONS
-        ).reshape(size, N_ACTIONS)
-        n = counts.sum(axis=1)
-        base = policies[k]
-        if base is None:
-            from trafficval.sim.level0 import level0_probs
-
-            fallback = level0_probs(config.spaces)
-        else:
-            fallback = base.probs
-        probs = np.where(n[:, None] > 0, counts / np.maximum(n, 1)[:, None], fallback)
-        models[k] = Policy(
-            level=k,
-            probs=probs,
-            visits=n.astype(np.int64),
-            spaces=config.spaces,
-            name=f"level-{k}",
-            metadata={
-                **provenance(),
-                "kind": "observable actions of level-k drivers in synthetic traffic",
-                "config_digest": config.digest("spaces", "sim", "reward"),
-                "synth": {"levels": list(levels), "weights": w, "minutes": minutes,
-                          "envs": envs, "seed": seed},
-                "generating_policy": {} if base is None else _policy_identity(base),
-                "clamped_share": float(run.clamped.mean()),
-                "observed_not_chosen_share": float((run.observed != run.actions).mean()),
-            },
-        )  # fmt: skip
-    return models

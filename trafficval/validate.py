@@ -11,8 +11,10 @@ at ``alpha``. The steps, in order:
    driver's counts of the 7 actions (in :class:`~trafficval.spaces.Action` order, the
    order the KS test runs over) and ``n_driver = sum(counts)``.
 2. **Visit filter.** A cell is compared with a model at ``n_limit`` only if
-   ``n_driver >= n_limit`` and ``n_model(s) >= n_limit``, ``n_model`` being the
-   policy's training visits of the state. The uniform baseline (level ``-1``, 1/7
+   ``n_driver >= n_limit`` and ``n_model(s) >= max(n_limit, min_model_visits)``,
+   ``n_model`` being the visits the model's distribution in s is estimated from (an
+   observable model's recorded steps, a policy's training visits): a model is
+   compared only where it has converged, not near its uniform start. The uniform baseline (level ``-1``, 1/7
    everywhere) was never trained, so only the driver's filter applies to it.
 3. **Floor.** Action probabilities below ``floor`` (0.01) are raised to ``floor`` and
    the vector is renormalised once (:func:`floor_pmf`), for the model's pmf ``p_f``
@@ -257,10 +259,11 @@ def compare(
     for j, model in enumerate(progress(models) if progress else models):
         filt = model.visit_filter
         n_mod = model.visits[state] if filt else np.full(state.size, np.iinfo(np.int64).max)
-        elig = np.flatnonzero((n_drv >= limits[0]) & (n_mod >= limits[0]))
+        floor_visits = config.min_model_visits  # a model estimated from enough visits
+        elig = np.flatnonzero((n_drv >= limits[0]) & (n_mod >= max(limits[0], floor_visits)))
         d_e, p_e = _test_cells(cells.counts[elig], state[elig], model, config)
         for lim in limits:
-            keep = (n_drv[elig] >= lim) & (n_mod[elig] >= lim)
+            keep = (n_drv[elig] >= lim) & (n_mod[elig] >= max(int(lim), floor_visits))
             parts.append((elig[keep], j, int(lim), d_e[keep], p_e[keep], n_mod[elig[keep]]))
     return _assemble(cells, models, parts, config, truth)
 

@@ -43,15 +43,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         build_parser().error("--demo and --data exclude each other")
 
     def body() -> int:
-        from dataclasses import replace
-
         from trafficval.artifacts import check_output_dir
         from trafficval.pipeline import NoDataError, run
 
-        config, origin = resolve_config(args)
-        if args.demo and origin["validate.method"] == "default":
-            # the recovery proof is stated for the exact test (Conover's is conservative)
-            config = replace(config, validate=replace(config.validate, method="exact"))
+        config, _ = resolve_config(args)  # the demo runs the real-data path: no own settings
         out = args.out or ("reports/demo" if args.demo else "reports/us101")
         check_output_dir(out, inputs=args.data or (), what="--out")
         t0 = time.perf_counter()
