@@ -149,8 +149,9 @@ def test_no_leakage_across_tracks_or_gaps() -> None:
     # one track alone gives what it gives inside the table
     for code in np.unique(track):
         rows = track == code
-        alone = smooth_positions(track[rows], frame[rows], y[rows], window_frames=window,
-                                 order=order)
+        alone = smooth_positions(
+            track[rows], frame[rows], y[rows], window_frames=window, order=order
+        )
         for got, want in zip(_derivs(alone), _derivs(base), strict=True):
             np.testing.assert_allclose(got, want[rows], rtol=1e-13, atol=1e-12)
 
@@ -223,11 +224,17 @@ GOOD = {
         ({}, {"window_frames": 3, "order": 3}, r"window_frames must exceed order"),
         ({}, {"order": -1}, r"order must be >= 0"),
         ({}, {"window_frames": 3.0}, r"window_frames must be an integer"),
-        ({"y_m": np.array([0.0, np.nan, 2.0, 5.0, 6.0])}, {},
-         r"y_m has 1 non-finite value\(s\) \(NaN or inf\), first at row 1"),
+        (
+            {"y_m": np.array([0.0, np.nan, 2.0, 5.0, 6.0])},
+            {},
+            r"y_m has 1 non-finite value\(s\) \(NaN or inf\), first at row 1",
+        ),
         ({"y_m": np.array([0.0, 1.0, 2.0, np.inf, 6.0])}, {}, r"first at row 3"),
-        ({"frame": np.array([1, 3, 2, 1, 2])}, {},
-         r"strictly increase within a track .* row 2 of track 1 has frame 2 after 3"),
+        (
+            {"frame": np.array([1, 3, 2, 1, 2])},
+            {},
+            r"strictly increase within a track .* row 2 of track 1 has frame 2 after 3",
+        ),
         ({"frame": np.array([1, 2, 2, 1, 2])}, {}, r"row 2 of track 1 has frame 2 after 2"),
         ({"track": np.array([1, 1, 2, 1, 2])}, {}, r"contiguous .* track 1 reappears at row 3"),
         ({"frame": np.array([1.0, 2.0, 3.0, 1.0, 2.0])}, {}, r"frame must be an integer array"),
@@ -246,5 +253,11 @@ def test_fallback_must_be_finite_where_used() -> None:
     track = np.array([1, 2, 2], dtype=np.int64)
     frame = np.array([1, 1, 2], dtype=np.int64)
     with pytest.raises(ValueError, match=r"finite there; row 0 is nan"):
-        smooth_positions(track, frame, np.zeros(3), window_frames=3, order=2,
-                         v_fallback_mps=np.array([np.nan, 1.0, 1.0]))
+        smooth_positions(
+            track,
+            frame,
+            np.zeros(3),
+            window_frames=3,
+            order=2,
+            v_fallback_mps=np.array([np.nan, 1.0, 1.0]),
+        )

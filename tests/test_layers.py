@@ -19,7 +19,14 @@ PACKAGE = Path(__file__).resolve().parents[1] / "trafficval"
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("trafficval", "trafficval.config", "trafficval.compiled", "trafficval.artifacts"),
     ("trafficval.spaces",),
-    ("trafficval.scene", "trafficval.ingest", "trafficval.policy", "trafficval.stats"),
+    (
+        "trafficval.scene",
+        "trafficval.ingest",
+        "trafficval.policy",
+        "trafficval.stats",
+        "trafficval.kinematics",
+        "trafficval.measurement",
+    ),
     ("trafficval.steps", "trafficval.dataset", "trafficval.download"),
     (
         "trafficval.sim.streams",
@@ -33,6 +40,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "trafficval.sim.core",
         "trafficval.sim.env",
         "trafficval.sim.export",
+        "trafficval.sim.window",
         "trafficval.sim",
     ),
     (
@@ -43,7 +51,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "trafficval.rl.levelk",
         "trafficval.rl",
     ),
-    ("trafficval.validate", "trafficval.synth", "trafficval.recovery"),
+    ("trafficval.validate", "trafficval.observable", "trafficval.synth", "trafficval.recovery"),
     (
         "trafficval.report.model",
         "trafficval.report.figures",

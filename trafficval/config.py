@@ -343,7 +343,9 @@ class SynthConfig:
         _nonnegative(self, "synth", "window_m")
         _positive(self, "synth", "ring_m", "minutes", "envs", "model_minutes", "model_envs")
         if self.noise not in NOISE_MODELS:
-            raise ConfigError(f"synth.noise must be one of {list(NOISE_MODELS)}, got {self.noise!r}")
+            raise ConfigError(
+                f"synth.noise must be one of {list(NOISE_MODELS)}, got {self.noise!r}"
+            )
         if self.model_traffic not in MODEL_TRAFFIC:
             raise ConfigError(
                 f"synth.model_traffic must be one of {list(MODEL_TRAFFIC)}, "

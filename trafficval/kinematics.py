@@ -173,8 +173,7 @@ def _fit_matrix(n: int, degree: int, deriv: int, delta_s: float) -> npt.NDArray[
     ``p``. Cached (a handful of ``(n, degree)`` pairs per call) and read-only.
     """
     rows = [
-        savgol_coeffs(n, degree, deriv=deriv, delta=delta_s, pos=p, use="dot")
-        for p in range(n)
+        savgol_coeffs(n, degree, deriv=deriv, delta=delta_s, pos=p, use="dot") for p in range(n)
     ]
     matrix = np.asarray(rows, dtype=np.float64).reshape(n, n)
     matrix.setflags(write=False)
@@ -211,13 +210,10 @@ def _check_params(window_frames: int, order: int) -> None:
     if order < 0:
         raise ValueError(f"order must be >= 0, got {order}")
     if window_frames % 2 == 0:
-        raise ValueError(
-            f"window_frames must be odd (a centred window), got {window_frames}"
-        )
+        raise ValueError(f"window_frames must be odd (a centred window), got {window_frames}")
     if window_frames <= order:
         raise ValueError(
-            f"window_frames must exceed order, got window_frames={window_frames}, "
-            f"order={order}"
+            f"window_frames must exceed order, got window_frames={window_frames}, order={order}"
         )
 
 
@@ -250,8 +246,7 @@ def segment_bounds(
     frame_a = _as_1d("frame", frame)
     if track_a.shape != frame_a.shape:
         raise ValueError(
-            f"track and frame must have the same length, got {track_a.size} and "
-            f"{frame_a.size}"
+            f"track and frame must have the same length, got {track_a.size} and {frame_a.size}"
         )
     for name, array in (("track", track_a), ("frame", frame_a)):
         if array.size and not np.issubdtype(array.dtype, np.integer):
@@ -365,8 +360,7 @@ def smooth_positions(
         fallback = _as_1d("v_fallback_mps", v_fallback_mps).astype(np.float64)
         if fallback.size != y.size:
             raise ValueError(
-                f"v_fallback_mps must have the length of y_m ({y.size}), got "
-                f"{fallback.size}"
+                f"v_fallback_mps must have the length of y_m ({y.size}), got {fallback.size}"
             )
     starts, lengths = segment_bounds(track_a, frame_a)
 
@@ -414,6 +408,4 @@ def smooth_positions(
                 f"row {row} is {fallback[row]}"
             )
         out[1, single] = used
-    return SmoothedKinematics(
-        y_m=out[0], v_mps=out[1], a_mps2=out[2], short=short, single=single
-    )
+    return SmoothedKinematics(y_m=out[0], v_mps=out[1], a_mps2=out[2], short=short, single=single)

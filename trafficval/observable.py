@@ -33,6 +33,8 @@ import pandas as pd
 from trafficval.artifacts import provenance
 from trafficval.config import Config
 from trafficval.policy import Policy
+from trafficval.sim.core import BatchedSim
+from trafficval.sim.drivers import driver_for, mixture_assignment
 from trafficval.sim.export import Run, simulate
 from trafficval.sim.window import WindowedRun, window_frames
 from trafficval.spaces import N_ACTIONS, StateSpace
@@ -51,6 +53,38 @@ class Recording:
     weights: list[float]
     window: WindowedRun
     noise: str
+
+
+def mixture_sim(
+    policies: Mapping[int, Policy | None],
+    config: Config,
+    *,
+    envs: int,
+    seed: int,
+    weights: Sequence[float] | None = None,
+) -> tuple[BatchedSim, tuple[int, ...], list[float]]:
+    """A simulator whose drivers are a known mixture of ``policies`` (by level).
+
+    The root seed is split in two: one stream for the simulation, one for which
+    vehicle follows which level (:func:`~trafficval.sim.drivers.mixture_assignment`).
+    """
+    if envs < 1:
+        raise ValueError(f"envs must be >= 1, got {envs}")
+    levels = tuple(sorted(int(k) for k in policies))
+    if not levels:
+        raise ValueError("no levels to simulate")
+    w = [1.0] * len(levels) if weights is None else list(weights)
+    if len(w) != len(levels):
+        raise ValueError(f"{len(w)} weights for {len(levels)} levels")
+    drivers = [driver_for(policies[k], config.spaces) for k in levels]
+    sim_seed, assign_seed = np.random.SeedSequence(seed).spawn(2)
+    assignment = mixture_assignment(
+        envs, config.sim.n_vehicles, w, np.random.default_rng(assign_seed)
+    )
+    sim = BatchedSim.from_config(
+        config, envs, drivers=drivers, assignment=assignment, seed=sim_seed
+    )
+    return sim, levels, w
 
 
 def synthetic_config(config: Config) -> Config:
@@ -91,11 +125,9 @@ def record(
     """Simulate a known mixture of levels and record it through the window and the noise.
 
     The root seed is split three ways: simulation, driver assignment (both in
-    :func:`trafficval.synth.mixture_sim`) and measurement noise. ``noise`` overrides
+    :func:`mixture_sim`) and measurement noise. ``noise`` overrides
     ``config.synth.noise``.
     """
-    from trafficval.synth import mixture_sim
-
     if config.synth.window_m <= 0:
         raise ValueError("a recording needs a window (synth.window_m > 0)")
     cfg = synthetic_config(config)

@@ -305,10 +305,26 @@ def make_observable_models(trained: Path, config: Config, directory: Path) -> Pa
     om = observable_models(generating, config, seed=config.train.seed + 2)
     extra = {"agreement": om.agreement.as_dict(), "model_steps_all": om.steps,
              "excluded": om.excluded}  # fmt: skip
-    models = {
-        k: replace(m, metadata={**m.metadata, **extra}) for k, m in om.models.items()
-    }
+    models = {k: replace(m, metadata={**m.metadata, **extra}) for k, m in om.models.items()}
     return _save_models(models, trained, directory)
+
+
+def chosen_summary(results: Any) -> list[dict[str, Any]]:
+    """Per n_limit and model: compared states and % not rejected (and, with a truth, the
+    generating level's acceptance), of a validation against the policy tables."""
+    import numpy as np
+
+    rows: list[dict[str, Any]] = []
+    for (n, model), g in results.groupby(["n_limit", "model"], observed=True):
+        row: dict[str, Any] = {"n_limit": int(n), "model": str(model), "compared": len(g),
+                               "accepted %": 100 * float(1 - g["rejected"].mean())}  # fmt: skip
+        if "true_level" in g.columns:
+            own = g[g["level"].to_numpy() == g["true_level"].to_numpy(dtype=float, na_value=np.nan)]
+            row["true level accepted %"] = (
+                100 * float(1 - own["rejected"].mean()) if len(own) else float("nan")
+            )
+        rows.append(row)
+    return rows
 
 
 def _add_level0(directory: Path, config: Config) -> None:
@@ -411,6 +427,7 @@ def run(
         _add_level0(policies, config)
         done()
 
+    trained = policies
     if config.validate.models == "observable":
         done = stage("observable models")
         policies = make_observable_models(policies, config, out_dir / "models")
@@ -427,6 +444,11 @@ def run(
     validation = validate_files(
         out_dir / "steps.parquet", policies, config.validate, truth_path=summary.truth
     )
+    if policies != trained:  # the paper's literal procedure, as a secondary result
+        chosen = validate_files(
+            out_dir / "steps.parquet", trained, config.validate, truth_path=summary.truth
+        )
+        validation.metadata["chosen_actions"] = chosen_summary(chosen.results)
     write_results(validation, out_dir / "results.parquet")
     done()
 

@@ -8,10 +8,14 @@ here once for the report, the demo and the test (``tests/test_recovery.py``):
    not rejected (a valid test at level alpha accepts about 1 - alpha of them);
 2. *baseline*: the share in which the uniform baseline is rejected, which must
    be clearly larger than the generating policy's rejection share;
-3. *identification*: per driver, the level with the highest acceptance (ties
-   broken by the mean p-value) over the states compared for every level,
-   against the true level: the confusion matrix and the share of drivers whose
-   best level is the true one.
+3. *identification*: per driver, the level best supported over the states
+   compared for every level: the largest Fisher sum of log p-values (Fisher 1932:
+   the states' evidence combined, where a count of accepted states throws away how
+   clearly each was accepted; ties by the acceptance share), against the true
+   level: the confusion matrix and the share of drivers whose best level is the
+   true one. Its information limit is :func:`bayes_identification`, the
+   likelihood-ratio classifier with the true models, on the same drivers (all
+   their steps, or only the compared cells the tests see).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ UNIFORM_MARGIN = 0.10  # ... and >= 10 points more often than the uniform baseli
 IDENTIFY_TARGET = 0.50  # drivers identified, among those with >= IDENTIFY_MIN_STATES
 IDENTIFY_MIN_STATES = 3  # states compared for every level
 BAYES_GAP = 0.10  # identification within 10 points of the Bayes-optimal classifier
+P_FLOOR = 1e-300  # p-values below are taken as this in the Fisher sum (log 0 = -inf)
 
 
 @dataclass(frozen=True)
@@ -91,13 +96,14 @@ def recovery(results: pd.DataFrame, *, n_limit: int = 5, min_states: int = 1) ->
     common = lv[n_models == len(levels)]
     n_common = common.groupby(list(DRIVER_KEYS), observed=True)["state"].transform("nunique")
     common = common[n_common >= min_states]
-    g = common.assign(acc=~common["rejected"]).groupby(
+    log_p = np.log(np.maximum(common["pvalue"].to_numpy(np.float64), P_FLOOR))
+    g = common.assign(acc=~common["rejected"], log_p=log_p).groupby(
         [*DRIVER_KEYS, "true_level", "level"], observed=True
     )
     acc = g["acc"].mean().unstack("level")
-    mean_p = g["pvalue"].mean().unstack("level")
+    fisher = g["log_p"].sum().unstack("level")
     if len(acc):
-        best = (acc + 1e-6 * mean_p).idxmax(axis=1)
+        best = (fisher + 1e-9 * acc).idxmax(axis=1)
         true = acc.index.get_level_values("true_level").to_numpy()
         confusion = pd.crosstab(
             pd.Series(true, name="true level"), pd.Series(best.to_numpy(), name="best level")

@@ -26,13 +26,10 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from trafficval.artifacts import provenance
 from trafficval.config import Config
+from trafficval.observable import mixture_sim
 from trafficval.policy import Policy, PolicyError, check_one_run, find_policies, load_policy
-from trafficval.sim.core import BatchedSim
-from trafficval.sim.drivers import driver_for, mixture_assignment
 from trafficval.sim.export import ExportSummary, export_run
 
 TRAJECTORIES_NAME = "synthetic-us101.txt"
@@ -111,38 +108,6 @@ def load_level_policies(
                 f"'trafficval train --levels {max(missing)} --out {directory}')"
             )
     return found
-
-
-def mixture_sim(
-    policies: Mapping[int, Policy | None],
-    config: Config,
-    *,
-    envs: int,
-    seed: int,
-    weights: Sequence[float] | None = None,
-) -> tuple[BatchedSim, tuple[int, ...], list[float]]:
-    """A simulator whose drivers are a known mixture of ``policies`` (by level).
-
-    The root seed is split in two: one stream for the simulation, one for which
-    vehicle follows which level (:func:`~trafficval.sim.drivers.mixture_assignment`).
-    """
-    if envs < 1:
-        raise ValueError(f"envs must be >= 1, got {envs}")
-    levels = tuple(sorted(int(k) for k in policies))
-    if not levels:
-        raise ValueError("no levels to simulate")
-    w = [1.0] * len(levels) if weights is None else list(weights)
-    if len(w) != len(levels):
-        raise ValueError(f"{len(w)} weights for {len(levels)} levels")
-    drivers = [driver_for(policies[k], config.spaces) for k in levels]
-    sim_seed, assign_seed = np.random.SeedSequence(seed).spawn(2)
-    assignment = mixture_assignment(
-        envs, config.sim.n_vehicles, w, np.random.default_rng(assign_seed)
-    )
-    sim = BatchedSim.from_config(
-        config, envs, drivers=drivers, assignment=assignment, seed=sim_seed
-    )
-    return sim, levels, w
 
 
 def synthesize(

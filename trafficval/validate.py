@@ -14,8 +14,9 @@ at ``alpha``. The steps, in order:
    ``n_driver >= n_limit`` and ``n_model(s) >= max(n_limit, min_model_visits)``,
    ``n_model`` being the visits the model's distribution in s is estimated from (an
    observable model's recorded steps, a policy's training visits): a model is
-   compared only where it has converged, not near its uniform start. The uniform baseline (level ``-1``, 1/7
-   everywhere) was never trained, so only the driver's filter applies to it.
+   compared only where it has converged, not near its uniform start. The uniform
+   baseline (level ``-1``, 1/7 everywhere) was never trained, so only the driver's
+   filter applies to it.
 3. **Floor.** Action probabilities below ``floor`` (0.01) are raised to ``floor`` and
    the vector is renormalised once (:func:`floor_pmf`), for the model's pmf ``p_f``
    and, with ``floor_driver`` (default, the paper's procedure), for the driver's

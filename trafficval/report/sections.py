@@ -46,8 +46,17 @@ def overview(ctx: ReportContext) -> list[Section]:
         "the model's action distribution; a state is successfully modelled when the test "
         f"does not reject at alpha = {v.get('alpha', '?')} (Albaba et al. 2019).",
         "A state is compared only if the driver was in it at least n_limit times and the "
-        "model visited it at least n_limit times in training (the uniform baseline, 1/7 per "
-        f"action, has no training visits, so only the driver's filter applies). Action "
+        "model's distribution there is estimated from at least max(n_limit, "
+        f"{v.get('min_model_visits', '?')}) visits (recorded steps of an observable model, "
+        "training visits of a policy; the uniform baseline, 1/7 per action, has none, so only "
+        "the driver's filter applies). Models: "
+        + (
+            "each level's observable action distribution (the level simulated, recorded "
+            "through the observation window and the measurement model, ingested like the data)"
+            if v.get("models", "observable") == "observable"
+            else "the policy tables (chosen actions: the paper's literal procedure)"
+        )
+        + ". Action "
         f"probabilities below {v.get('floor', '?')} are raised to it and renormalised, for the "
         "model"
         + (
@@ -338,6 +347,24 @@ def data(ctx: ReportContext) -> list[Section]:
             ],
         )
     ]
+
+
+def chosen_actions(ctx: ReportContext) -> list[Section]:
+    """The secondary result: the same drivers against the policy tables (chosen actions)."""
+    rows = ctx.meta.get("chosen_actions")
+    if not rows:
+        return []
+    table = pd.DataFrame(rows)
+    paras = [
+        "The paper's literal procedure, for comparison: the same decision steps tested "
+        "against the policy tables, i.e. the actions the level-k drivers choose, not the "
+        "ones a trajectory file records of them (speed bounds, collisions, measurement noise "
+        "and the section's edges come in between). It is not the headline because a "
+        "correct model is rejected there for what the data cannot show."
+    ]
+    return [Section("chosen-actions", "Chosen actions: the paper's literal procedure", paras,
+                    tables=[TableItem("chosen_actions", "States not rejected against the "
+                                      "policy tables", table)])]  # fmt: skip
 
 
 def provenance(ctx: ReportContext) -> list[Section]:

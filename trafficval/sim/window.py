@@ -25,8 +25,8 @@ the core's own kinematics). Measurement noise is applied afterwards
 from __future__ import annotations
 
 from collections.abc import Callable
-from pathlib import Path
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
@@ -115,7 +115,16 @@ def window_frames(
     for k0 in range(0, T + 1, chunk_steps):
         k1 = min(k0 + chunk_steps, T + 1)
         part, tr, carry_in, carry_id, next_id = _chunk(
-            run, sim, k0, k1, window_m, step_frames, first_frame, span, carry_in, carry_id,
+            run,
+            sim,
+            k0,
+            k1,
+            window_m,
+            step_frames,
+            first_frame,
+            span,
+            carry_in,
+            carry_id,
             next_id,
         )
         parts.append(part)
@@ -128,8 +137,12 @@ def window_frames(
     n = order.size
     frames = pd.DataFrame(
         {
-            "location": pd.Categorical.from_codes(np.zeros(n, np.int64), categories=[LOCATION]),
-            "period": pd.Categorical.from_codes(np.zeros(n, np.int64), categories=[PERIOD]),
+            "location": pd.Categorical.from_codes(
+                np.zeros(n, np.int64), categories=pd.Index([LOCATION])
+            ),
+            "period": pd.Categorical.from_codes(
+                np.zeros(n, np.int64), categories=pd.Index([PERIOD])
+            ),
             "vehicle_id": cols["vehicle_id"],
             "frame": cols["frame"],
             "t_s": cols["frame"] * FRAME_S,
@@ -260,9 +273,9 @@ def write_fhwa(
 ) -> int:
     """Write a frame table (SI, sorted) as an FHWA NGSIM file, gzip if ``path`` ends in .gz.
 
-    ``Global_Time`` is ``base_time_ms`` + 100 ms per frame; Preceding, Following, Space_Headway and Time_Headway come from the same-lane
-    neighbours among the recorded rows, as NGSIM's do. Written atomically. Returns
-    the number of rows.
+    ``Global_Time`` is ``base_time_ms`` + 100 ms per frame; Preceding, Following,
+    Space_Headway and Time_Headway come from the same-lane neighbours among the
+    recorded rows, as NGSIM's do. Written atomically. Returns the number of rows.
     """
     import gzip
 
@@ -314,8 +327,13 @@ def write_fhwa(
                 arrays = []
                 for c, dec in zip(cols, _FHWA_DECIMALS, strict=True):
                     part = np.asarray(c[a:b])
-                    arrays.append(pa.array(part.astype(np.int64) if dec is None
-                                           else np.round(part.astype(np.float64), dec)))
+                    arrays.append(
+                        pa.array(
+                            part.astype(np.int64)
+                            if dec is None
+                            else np.round(part.astype(np.float64), dec)
+                        )
+                    )
                 table = pa.Table.from_arrays(arrays, names=[f"c{k}" for k in range(18)])
                 pacsv.write_csv(table, fh, write_options=options)
         finally:
