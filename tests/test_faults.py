@@ -390,10 +390,13 @@ def test_the_report_shows_what_the_ingest_read_kept_and_left_out(
     assert main(["report", "--results", str(d / "results.parquet"), "--steps",
                  str(d / "steps.parquet"), "--out", str(out), "--quiet"]) == 0  # fmt: skip
     table = dict(pd.read_csv(out / "ingest.csv").itertuples(index=False, name=None))
-    # the real scenes (tests/data/README.md): 46,233 rows, 681 tracks, nothing implausible
+    # the real scenes (tests/data/README.md): 46,233 rows, 681 tracks, nothing implausible;
+    # with the default censored edges 1,011 of the literal procedure's 3,613 steps (586
+    # drivers) are left out, at the short scenes' ends (tests/test_real_data.py)
     assert table["rows read"] == 46_233 and table["vehicles"] == 681
-    assert table["decision steps"] == 3_613 and table["drivers"] == 586
+    assert table["decision steps"] == 2_602 and table["drivers"] == 489
     assert table["steps excluded: partial first step of a track"] == 681
     assert table["steps excluded: on or into a lane that is not modelled"] == 129
+    assert [n for what, n in table.items() if "censored" in what] == [1_011]
     assert table["rows excluded: short position excursions (tracking glitches)"] == 0
     assert "What the ingest read, kept and left out" in (out / "index.html").read_text()

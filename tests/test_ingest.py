@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from support.ngsim import Track, raw_table, write_dot_csv, write_whitespace
+from support.ngsim import Track, literal_config, raw_table, write_dot_csv, write_whitespace
 
 from trafficval.config import FEET_TO_M, load_config
 from trafficval.dataset import build_steps, read_steps
@@ -23,7 +23,10 @@ TRACKS = [
     Track(3, range(0, 31), 7, 90.0, 15.0),
 ]
 NAME = "trajectories-0805am-0820am"
-CONFIG, _ = load_config()
+# the literal procedure: with the defaults' censored edges these three tracks (alone on
+# the road but for each other) have no steps at all, and the cache and metadata tests
+# need some (test_the_step_cache_tells_the_kinematics_and_censoring_apart)
+CONFIG = literal_config()
 
 
 @pytest.fixture()
@@ -224,6 +227,27 @@ def test_cache_hits_on_same_content_and_misses_on_change(
     write_whitespace(raw.assign(v_Vel=raw.v_Vel + 1.0), txt)
     _, _, s5 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True)
     assert s5.cache == "miss (frames cached for 0/1 files)"
+
+
+def test_the_step_cache_tells_the_kinematics_and_censoring_apart(tmp_path: Path, txt: Path):
+    """Steps cached under the literal procedure are never served for another ingest
+    setting; the frames are (they do not depend on it)."""
+    cache = tmp_path / "cache"
+    literal, _, s1 = build_steps([txt], CONFIG, cache_dir=cache, use_cache=True)
+    assert s1.cache.startswith("miss") and s1.decision_steps == len(literal) == 7
+    defaults, _ = load_config()
+    steps, _, s2 = build_steps([txt], defaults, cache_dir=cache, use_cache=True)
+    assert s2.cache == "miss (frames cached for 1/1 files)"
+    # vehicles 1 and 2 are 30 m apart, vehicle 3 (lane 7) just behind them: every step
+    # has an empty slot whose sight range leaves the recorded road (vehicle 3's 3 steps
+    # are on lane 7 either way)
+    assert len(steps) == s2.decision_steps == 0
+    assert s2.excluded["censored_edge"] == 7 and s2.excluded["off_mainline"] == 3
+    savgol = literal_config("ingest.kinematics='savgol'")
+    steps, _, s3 = build_steps([txt], savgol, cache_dir=cache, use_cache=True)
+    assert s3.cache == "miss (frames cached for 1/1 files)" and len(steps) == 7
+    # positions of constant acceleration: the fit gives the file's own speeds back
+    np.testing.assert_allclose(steps.accel_mps2, literal.accel_mps2, atol=1e-8)
 
 
 def test_metadata_records_config_inputs_and_version(txt: Path) -> None:

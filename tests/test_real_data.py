@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from support.ngsim import literal_config
 
 from trafficval.config import FEET_TO_M, load_config
 from trafficval.dataset import build_steps
@@ -15,6 +16,7 @@ from trafficval.scene import find_neighbours
 from trafficval.steps import decision_steps
 
 CONFIG, _ = load_config()
+LITERAL = literal_config()  # no censored edges, the file's speeds, 0.1 m/s stable band
 SCENES = "us101_commonroad_scenes.txt.gz"
 SIGHT_M = CONFIG.spaces.sight_m
 
@@ -35,9 +37,24 @@ def test_scenes_ingest_end_to_end_with_every_vehicle(ngsim_dir: Path, scenes: pd
     assert np.array_equal(scenes.a_mps2.to_numpy(), raw[12].to_numpy() * FEET_TO_M)
     assert np.array_equal(scenes.lane.to_numpy(), raw[13].to_numpy())
     assert sorted(scenes.lane.unique()) == [1, 2, 3, 4, 5, 6, 7, 8]
+    # the literal procedure: 3,613 steps of 586 drivers; every track has a partial first
+    # step (each starts one frame after a step boundary), 626 a partial last one, and
+    # 129 steps are on or into lanes 6-8
+    _, literal = decision_steps(scenes, LITERAL)
+    assert (literal.decision_steps, literal.drivers, literal.vehicles) == (3_613, 586, 681)
+    excluded = {"partial_first": 681, "partial_last": 626, "missing_frames": 0,
+                "off_mainline": 129}  # fmt: skip
+    assert literal.excluded == {**excluded, "censored_edge": 0}
+    # the defaults: 1,011 steps censored at the scenes' edges (the scenes are 100-300 m
+    # of road, so a 45 m sight range often leaves them), 2,602 steps of 489 drivers kept
     _, stats = decision_steps(scenes, CONFIG)
-    assert stats.drivers > 550 and stats.decision_steps > 3000
-    assert stats.excluded["off_mainline"] > 0  # lanes 6-8 exist in these scenes
+    assert (stats.decision_steps, stats.drivers, stats.vehicles) == (2_602, 489, 681)
+    assert stats.excluded == {**excluded, "censored_edge": 1_011}
+    assert stats.decision_steps + 1_011 == literal.decision_steps
+    # the kinematics and the stable band change classes, not which steps are used: the
+    # literal procedure with censored edges censors the same number
+    _, censored_raw = decision_steps(scenes, literal_config("ingest.censor_edges=true"))
+    assert censored_raw == stats
 
 
 def test_front_neighbours_and_gaps_agree_with_the_files_own_headways(scenes: pd.DataFrame):
@@ -73,13 +90,18 @@ def test_most_mainline_steps_away_from_scene_ends_have_a_front_neighbour(scenes:
 
 
 def test_car_following_slice_us101_vehicles_give_the_expected_steps(ngsim_dir: Path):
-    steps, _, summary = build_steps(
-        [ngsim_dir / "us101_i80_carfollowing_slice.csv.gz"], CONFIG, use_cache=False
-    )
+    path = ngsim_dir / "us101_i80_carfollowing_slice.csv.gz"
+    steps, _, summary = build_steps([path], LITERAL, use_cache=False)
     # 560: frames 2798-3300 -> steps starting 2800..3290 (50); 2330: 8430-8996 -> 8430..8980 (56)
     assert steps.groupby("vehicle_id").size().to_dict() == {560: 50, 2330: 56}
     assert summary.rows_other_locations == 3296  # the seven I-80 vehicles
     assert set(steps.period) == {"0805am-0820am", "0820am-0835am"}
+    assert summary.excluded["partial_first"] == 1 and summary.excluded["partial_last"] == 1
+    # the defaults: the slice has the followers only (README), each alone on its recorded
+    # road, so all 50 + 56 = 106 steps are censored at the edges
+    steps, _, summary = build_steps([path], CONFIG, use_cache=False)
+    assert len(steps) == summary.decision_steps == 0
+    assert summary.excluded["censored_edge"] == 106
     assert summary.excluded["partial_first"] == 1 and summary.excluded["partial_last"] == 1
 
 

@@ -1,14 +1,17 @@
-"""The recovery proof: synthetic drivers from known policies are recognised by the pipeline.
+"""The recovery proof on the real-data path: synthetic drivers of known policies are recognised.
 
 Known policies (level-0 rule, three level-k tables drawn at random), synthetic
-traffic from a known mixture of them, then the whole path a user runs on real
-data: NGSIM export -> ingest -> decision steps -> exact discrete KS -> results.
-With the exact test at alpha = 0.05 and n_limit = 5 (issue 5):
+traffic from a known mixture of them recorded as NGSIM would (a 640 m window of
+a longer ring, a new id per passage, NGSIM's measurement noise), then the whole
+path a user runs on real data: ingest (smoothed kinematics, censored edge slots)
+-> decision steps -> each level's observable model (another seed) -> exact
+discrete KS -> results. With the defaults, at n_limit = 3 (issue 13's targets):
 
-* the generating policy is accepted in >= 90% of compared states (a valid test
-  accepts about 95%; less means the pipeline distorts states or actions);
-* the uniform baseline is rejected clearly more often than the generating policy;
-* for most drivers the best-accepted level is the true one.
+* the generating level is accepted in >= 90% of compared states (a valid test
+  accepts about 95%; less means the models do not describe what the data show);
+* it is accepted >= 10 points more often than the uniform baseline;
+* >= 50% of drivers with >= 3 states compared for every level are identified,
+  within 10 points of the Bayes-optimal classifier on the same cells.
 
 The random tables are Dirichlet draws leaning to maintain, with no mass on a lane
 change off the road (a blocked change is recorded as "maintain" by any data
@@ -26,74 +29,112 @@ import pytest
 
 from trafficval.config import load_config
 from trafficval.dataset import build_steps, write_steps
-from trafficval.policy import Policy, save_policy
-from trafficval.recovery import ACCEPTANCE_TARGET, recovery
-from trafficval.sim.level0 import level0_policy
-from trafficval.spaces import Action, LanePosition, StateSpace
+from trafficval.observable import observable_models
+from trafficval.policy import save_policy
+from trafficval.recovery import (
+    ACCEPTANCE_TARGET,
+    BAYES_GAP,
+    IDENTIFY_MIN_STATES,
+    IDENTIFY_TARGET,
+    UNIFORM_MARGIN,
+    bayes_identification,
+    recovery,
+)
 from trafficval.synth import load_level_policies, synthesize
-from trafficval.validate import validate_files, write_results
+from trafficval.validate import read_truth, validate_files, write_results
 
-CONFIG, _ = load_config(overrides=["validate.method='exact'", "validate.alpha=0.05"])
-
-
-def known_policies(directory: Path, seed: int) -> None:
-    space = StateSpace(CONFIG.spaces)
-    _, _, lane_pos = space.decode(np.arange(space.size))
-    rng = np.random.default_rng(seed)
-    lean = np.array([2.0, 1.0, 1.0, 0.3, 0.3, 0.1, 0.1])  # maintain most, lane changes rare
-    for level in (1, 2, 3):
-        probs = rng.dirichlet(lean, size=space.size)
-        probs[lane_pos == LanePosition.LEFTMOST, Action.MOVE_LEFT] = 0.0
-        probs[lane_pos == LanePosition.RIGHTMOST, Action.MOVE_RIGHT] = 0.0
-        probs /= probs.sum(axis=1, keepdims=True)
-        visits = np.full(space.size, 1000, dtype=np.int64)  # trusted everywhere
-        save_policy(Policy(level, probs, visits, CONFIG.spaces), directory / f"level-{level}")
-    save_policy(level0_policy(CONFIG.spaces), directory / "level-0")
+# the defaults (exact test, alpha 0.05, window, noise); a shorter model recording
+CONFIG, _ = load_config(overrides=["synth.model_envs=4", "train.episodes=60", "train.n_envs=6"])
+N_LIMIT = 3
 
 
-def pipeline(out: Path, seed: int = 11, minutes: float = 4.0) -> tuple[pd.DataFrame, Path]:
-    pol_dir = out / "policies"
-    known_policies(pol_dir, seed)
+def trained_policies(directory: Path) -> None:
+    """Level-1..3 policies of a shortened default training (60 episodes on 6 rings, ~50 s).
+
+    Trained policies, unlike random tables, drive traffic whose drivers stay in a
+    few states for many steps, as real drivers do: only then do ~50 s tracks give
+    states compared at n_limit 3.
+    """
+    from trafficval.rl.levelk import train_levels
+
+    train_levels(CONFIG, directory)
+
+
+def pipeline(
+    out: Path, pol_dir: Path, seed: int = 11, minutes: float = 5.0
+) -> tuple[pd.DataFrame, Path]:
     policies = load_level_policies(pol_dir, [0, 1, 2, 3], CONFIG)
     syn = synthesize(out, policies, CONFIG, minutes=minutes, envs=2, seed=seed)
     steps, meta, _ = build_steps([syn.trajectories], CONFIG, use_cache=False)
     write_steps(steps, meta, out / "steps.parquet")
-    v = validate_files(out / "steps.parquet", pol_dir, CONFIG.validate, truth_path=syn.truth)
+    models = observable_models(policies, CONFIG, seed=seed + 1).models
+    for level, model in models.items():
+        save_policy(model, out / "models" / f"level-{level}")
+    v = validate_files(out / "steps.parquet", out / "models", CONFIG.validate, truth_path=syn.truth)
     write_results(v, out / "results.parquet")
     return v.results, syn.trajectories
 
 
+pytestmark = pytest.mark.slow
+
+
 @pytest.fixture(scope="module")
-def run(tmp_path_factory: pytest.TempPathFactory) -> tuple[pd.DataFrame, Path]:
-    return pipeline(tmp_path_factory.mktemp("recovery"))
+def policies(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("policies")
+    trained_policies(d)
+    return d
 
 
-def test_generating_policy_is_accepted(run) -> None:
-    rec = recovery(run[0], n_limit=5)
-    assert rec.compared_states > 150
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory, policies: Path) -> tuple[pd.DataFrame, Path]:
+    return pipeline(tmp_path_factory.mktemp("recovery"), policies)
+
+
+def test_generating_level_is_accepted(run) -> None:
+    rec = recovery(run[0], n_limit=N_LIMIT)
+    assert rec.compared_states > 600
     assert rec.acceptance >= ACCEPTANCE_TARGET
     # every level on its own too, level-0 (the rule) included
     assert (rec.acceptance_by_level["accepted"] >= 0.85).all()
     assert set(rec.acceptance_by_level.index) == {0, 1, 2, 3}
 
 
-def test_uniform_baseline_is_rejected_clearly_more_often(run) -> None:
-    rec = recovery(run[0], n_limit=5)
-    assert rec.uniform_rejection > 0.5
-    assert rec.uniform_rejection > 5 * rec.true_rejection
+def test_uniform_baseline_is_accepted_clearly_less_often(run) -> None:
+    rec = recovery(run[0], n_limit=N_LIMIT)
+    res = run[0]
+    uniform = res[(res["n_limit"] == N_LIMIT) & (res["model"].astype(str) == "uniform")]
+    uniform_acceptance = 1 - float(uniform["rejected"].mean())
+    assert rec.acceptance >= uniform_acceptance + UNIFORM_MARGIN
 
 
-def test_most_drivers_are_identified(run) -> None:
-    rec = recovery(run[0], n_limit=5)
-    assert rec.drivers > 100
-    assert rec.identified > 0.6
-    # the diagonal dominates every row of the confusion matrix
+def test_drivers_are_identified_near_the_information_limit(run) -> None:
+    results, trajectories = run
+    rec = recovery(results, n_limit=N_LIMIT, min_states=IDENTIFY_MIN_STATES)
+    assert rec.drivers > 60
+    assert rec.identified >= IDENTIFY_TARGET
     conf = rec.confusion.to_numpy()
-    assert (np.diag(conf) >= conf.max(axis=1)).all()
+    assert (np.diag(conf) >= conf.max(axis=1)).all()  # the diagonal dominates every row
+    # the Bayes-optimal classifier with the true observable models on the same cells
+    out = trajectories.parent
+    steps = pd.read_parquet(out / "steps.parquet")
+    keys = list(rec.driver_keys.columns)
+    lv = results[(results["n_limit"] == N_LIMIT) & (results["level"] >= 0)]
+    n_models = lv.groupby([*keys, "state"], observed=True)["level"].transform("nunique")
+    cells = lv[n_models == 4][[*keys, "state"]].drop_duplicates().merge(rec.driver_keys)
+    from trafficval.policy import load_policy
+
+    models = {k: load_policy(out / "models" / f"level-{k}").probs for k in range(4)}
+    bayes = bayes_identification(
+        steps.merge(cells, on=[*keys, "state"]), models, read_truth(out / "truth.csv")
+    )
+    assert bayes.drivers == rec.drivers
+    assert rec.identified >= bayes.identified - BAYES_GAP
 
 
-def test_same_data_config_and_seed_give_bit_identical_results(tmp_path: Path, run) -> None:
-    again, traj = pipeline(tmp_path, minutes=4.0)
+def test_same_data_config_and_seed_give_bit_identical_results(
+    tmp_path: Path, run, policies: Path
+) -> None:
+    again, traj = pipeline(tmp_path, policies)
     first, traj0 = run
     assert hashlib.sha256(traj.read_bytes()).digest() == hashlib.sha256(traj0.read_bytes()).digest()
     h = [pd.util.hash_pandas_object(r, index=False).to_numpy() for r in (first, again)]
@@ -109,4 +150,5 @@ def test_the_report_shows_the_recovery(run) -> None:
     assert "Recovery of known drivers (synthetic data)" in text
     assert "This meets the recovery criteria" in text
     assert (out / "report" / "recovery_confusion.csv").is_file()
-    assert any(p.name == "recovery_confusion_n5.png" for p in files.figures)
+    assert (out / "report" / "recovery_bayes.csv").is_file()
+    assert any(p.name == "recovery_confusion_n3.png" for p in files.figures)

@@ -57,9 +57,12 @@ def results(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     ]
     write_policies(d / "policies", pols)
     out = d / "results.parquet"
+    # level-3's 4 visits per state make it compared at n_limit 1 and 3 but not 5; the
+    # min_model_visits floor (default 50) would drop it everywhere, so it is off here
     rc = validate_main(
-        ["--steps", str(steps), "--policies", str(d / "policies"), "--out", str(out), "--quiet"]
-    )
+        ["--steps", str(steps), "--policies", str(d / "policies"), "--out", str(out),
+         "--set", "validate.min_model_visits=0", "--quiet"]
+    )  # fmt: skip
     assert rc == 0
     return out, steps
 
@@ -127,6 +130,7 @@ def test_report_files(report_dir: Path) -> None:
         "combined_bonferroni",
     }
     assert set(head["n_limit"]) == {1, 3, 5} and set(head["set"]) == {"all", "common"}
+    assert set(head.loc[head["model"] == "level-3", "n_limit"]) == {1, 3}  # 4 visits per state
     md = (report_dir / "summary.md").read_text()
     assert "## Headline" in md and "| model |" in md and "(levels_n5.png)" in md
     assert os.stat(report_dir / "index.html").st_mode & 0o044  # readable like the PNGs

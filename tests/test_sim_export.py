@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from trafficval.cli.sim import main as sim_main
-from trafficval.config import FEET_TO_M, Config, SimConfig, SpacesConfig
+from trafficval.config import FEET_TO_M, Config, IngestConfig, SimConfig, SpacesConfig
 from trafficval.ingest import WHITESPACE_COLUMNS, read_source
 from trafficval.policy import Policy, save_policy
 from trafficval.sim.core import BatchedSim
@@ -28,7 +28,15 @@ from trafficval.spaces import Action, StateSpace
 from trafficval.steps import decision_steps
 
 SP = SpacesConfig()
-CONFIG = Config(learner=None)  # only the spaces and ingest sections are used here
+# Only the spaces and ingest sections are used here. The round trip proves that the ingest
+# recovers the simulator's exact states and actions from a noise-free whole-ring export, so
+# it reads the file's own speeds (kinematics "raw": a Savitzky-Golay fit of the positions
+# would smooth the kinematics the simulator applied) and takes the literal procedure at the
+# road's ends (censor_edges false): with ghost rows at the seam every neighbour of the ring
+# is recorded, and the cut seam's test is about exactly the states that censoring excludes.
+# Censoring on the cut seam is tested on its own below; spaces are the sim's own (SP), so
+# stable_mps needs no change.
+CONFIG = Config(ingest=IngestConfig(censor_edges=False, kinematics="raw"), learner=None)
 
 
 def soft_level0(eps: float, level: int) -> Policy:
@@ -106,6 +114,29 @@ def test_cut_seam_loses_only_neighbours_near_the_seam(tmp_path: Path) -> None:
     assert len(bad) > 0
     assert ((bad["y_m"] < sight) | (bad["y_m"] > SimConfig().road_length_m - sight)).all()
     np.testing.assert_array_equal(got["observed_action"], got["action_ingest"])
+
+
+def test_censored_edges_exclude_the_states_the_cut_seam_misreads(tmp_path: Path) -> None:
+    # One ring: environments laid end to end read as one road whose ends are the file's,
+    # so only a single ring's seam coincides with the recorded road's ends.
+    sim = mixed_sim(n_envs=1)
+    path = tmp_path / "cut.txt"
+    _, table = export_run(sim, 40, path, seam="cut", keep_steps=True)
+    assert table is not None
+    frames, _ = read_source(path)
+    keys = ["vehicle_id", "frame"]
+    literal, _ = decision_steps(frames, CONFIG)
+    censored, stats = decision_steps(
+        frames, Config(ingest=IngestConfig(censor_edges=True, kinematics="raw"), learner=None)
+    )
+    lit = table.merge(literal[[*keys, "state"]], on=keys, suffixes=("", "_ingest"))
+    misread = lit.loc[lit["state"] != lit["state_ingest"], keys]
+    assert len(misread) > 0  # the literal procedure misreads states at the seam
+    got = table.merge(censored[[*keys, "state"]], on=keys, suffixes=("", "_ingest"))
+    np.testing.assert_array_equal(got["state"], got["state_ingest"])  # none is kept misread
+    # every step the literal procedure misread is excluded, and counted as censored
+    assert misread.merge(censored[keys], on=keys).empty
+    assert len(literal) - len(censored) == stats.excluded["censored_edge"] >= len(misread)
 
 
 def test_file_layout_units_and_interpolation(tmp_path: Path) -> None:

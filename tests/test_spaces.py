@@ -75,10 +75,21 @@ def test_distance_class_boundaries() -> None:
 
 
 def test_motion_class_boundaries_and_invisible_neighbours() -> None:
+    authors = SpacesConfig(stable_mps=0.1)  # the paper's band: the boundaries at 0.1 m/s
     c = np.array([0.2, 0.1, 0.0, -0.1, -0.11, 5.0, np.nan])
     gap = np.array([5.0, 5.0, 5.0, 5.0, 5.0, 50.0, np.nan])
     # beyond sight (50 m) or absent: distancing, like an absent vehicle
-    assert classify_motion(c, gap, CFG).tolist() == [0, 1, 1, 1, 2, 2, 2]
+    assert classify_motion(c, gap, authors).tolist() == [0, 1, 1, 1, 2, 2, 2]
+
+
+def test_the_default_stable_band_is_half_a_metre_per_second() -> None:
+    """The default (0.5 m/s, above NGSIM's closing-speed noise): the band is closed, so
+    +-0.5 m/s is stable, and what the authors' 0.1 m/s band calls approaching or
+    distancing (0.2, -0.11) is stable here."""
+    assert CFG.stable_mps == 0.5
+    c = np.array([0.51, 0.5, 0.2, 0.0, -0.11, -0.5, -0.51, 5.0, np.nan])
+    gap = np.array([5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 5.0, 50.0, np.nan])
+    assert classify_motion(c, gap, CFG).tolist() == [0, 1, 1, 1, 1, 1, 2, 2, 2]
 
 
 def test_lane_position() -> None:

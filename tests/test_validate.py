@@ -5,6 +5,10 @@ policies, chosen so that every comparison is either clearly accepted (p > 0.2) o
 clearly rejected (p < 0.005) under both methods and both floor variants, except one
 cell whose p-value (0.031) sits between alpha / 3 and alpha and so separates the
 Bonferroni variant from the plain combined one.
+
+The scenario's policies have at most 10 visits per state, so the tests of its filters and
+outcomes run with ``MECHANICS`` (``min_model_visits = 0``): only the paper's visit filter
+``n_model >= n_limit`` applies. The ``min_model_visits`` floor has a test of its own.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from support.validation import (
 
 from trafficval.artifacts import file_sha256
 from trafficval.cli.validate import main as validate_main
-from trafficval.config import SpacesConfig, ValidateConfig
+from trafficval.config import ConfigError, SpacesConfig, ValidateConfig, load_config
 from trafficval.dataset import write_steps
 from trafficval.policy import PolicyError, uniform_policy
 from trafficval.stats import discrete_ks_batch
@@ -96,6 +100,8 @@ N_DRIVER = {
 }
 VISITS = {"level-1": L1.visits, "level-2": L2.visits, "level-3": L3.visits}
 VARIANTS = list(itertools.product(("conover", "exact"), (True, False)))
+# The hand-made models have few visits: no floor on the model's visits beyond n_limit.
+MECHANICS = {"min_model_visits": 0}
 
 
 def models() -> list:
@@ -137,7 +143,7 @@ def test_cells_are_keyed_by_location_period_and_vehicle() -> None:
 def test_filters_and_outcomes_known_by_construction(
     scenario: pd.DataFrame, method: str, floor_driver: bool
 ) -> None:
-    cfg = ValidateConfig(method=method, floor_driver=floor_driver)
+    cfg = ValidateConfig(method=method, floor_driver=floor_driver, **MECHANICS)
     res = compare(scenario, models(), cfg)
     assert list(res.columns) == list(RESULT_COLUMNS)
     for lim in (1, 3, 5):
@@ -169,7 +175,7 @@ def pct(summary: pd.DataFrame, lim: int, set_: str, model: str) -> list[float]:
 
 
 def test_percentages_combined_bonferroni_and_common_set(scenario: pd.DataFrame) -> None:
-    res = compare(scenario, models(), ValidateConfig())
+    res = compare(scenario, models(), ValidateConfig(**MECHANICS))
     summary = summarize(res, alpha=0.05)
     nan = float("nan")
     # n_limit 1; drivers 1, 2, 3 (see OUTCOME)
@@ -202,7 +208,7 @@ def test_percentages_combined_bonferroni_and_common_set(scenario: pd.DataFrame) 
 
 
 def test_headline_and_comparisons(scenario: pd.DataFrame) -> None:
-    summary = summarize(compare(scenario, models(), ValidateConfig()), alpha=0.05)
+    summary = summarize(compare(scenario, models(), ValidateConfig(**MECHANICS)), alpha=0.05)
     h = headline(summary).set_index(["n_limit", "set", "model"])
     row = h.loc[(1, "all", "uniform")]
     assert row["drivers"] == 3 and row["compared_states"] == 5 + 3 + 1
@@ -282,9 +288,52 @@ def test_level_on_a_small_simulation() -> None:
 
 def test_duplicate_cells_are_tested_once_with_the_same_answer() -> None:
     rows = [(v, A, 0) for v in range(1, 40)] + [(v, A, 6) for v in range(1, 40)]
-    res = compare(make_steps(rows), [L1, uniform_policy(SPACES)], ValidateConfig())
+    res = compare(make_steps(rows), [L1, uniform_policy(SPACES)], ValidateConfig(**MECHANICS))
     assert res.groupby("model", observed=True)["pvalue"].nunique().tolist() == [1, 1]
     assert len(res) == 2 * 39  # n_driver = 2: compared at n_limit 1 only
+
+
+def test_min_model_visits_floor() -> None:
+    """A model state is compared only if its visits are >= max(n_limit, min_model_visits)."""
+    below, at, above, few = 70, 80, 90, 100  # model visits 49, 50, 51 and 4
+    level1 = make_policy(
+        1, {s: onehot(0) for s in (below, at, above, few)}, {below: 49, at: 50, above: 51, few: 4}
+    )
+    steps = make_steps([(1, s, 0) for s in (below, at, above, few) for _ in range(5)])
+    pair = [level1, uniform_policy(SPACES)]
+
+    def compared(res: pd.DataFrame, model: str) -> set[tuple[int, int]]:
+        rows = res[res["model"] == model]
+        return {(int(s), int(n)) for s, n in zip(rows["state"], rows["n_limit"], strict=True)}
+
+    res = compare(steps, pair, ValidateConfig(n_limits=(1, 5), min_model_visits=50))
+    # 49 visits pass both n_limits but not the floor; exactly 50 is compared
+    assert compared(res, "level-1") == {(at, 1), (at, 5), (above, 1), (above, 5)}
+    assert compared(res, "uniform") == {(s, n) for s in (below, at, above, few) for n in (1, 5)}
+    lv = res[res["model"] == "level-1"].set_index(["state", "n_limit"])
+    assert lv.loc[(at, 1), "n_model"] == 50 and not lv["rejected"].any()
+    # a floor below n_limit leaves n_limit to decide: 4 visits pass at n_limit 1 (and the
+    # floor 3), not at 5
+    res = compare(steps, pair, ValidateConfig(n_limits=(1, 5), min_model_visits=3))
+    want = {(s, n) for s in (below, at, above) for n in (1, 5)} | {(few, 1)}
+    assert compared(res, "level-1") == want
+    # floors 0 and 4 (= the visits of `few`) select the same cells as 3
+    zero = compare(steps, pair, ValidateConfig(n_limits=(1, 5), min_model_visits=0))
+    four = compare(steps, pair, ValidateConfig(n_limits=(1, 5), min_model_visits=4))
+    assert compared(zero, "level-1") == compared(four, "level-1") == compared(res, "level-1")
+
+
+def test_validate_settings_are_checked() -> None:
+    with pytest.raises(ConfigError, match=r"validate\.models.*'tables'"):
+        ValidateConfig(models="tables")
+    with pytest.raises(ConfigError, match=r"command line.*validate\.models"):
+        load_config(overrides=["validate.models=tables"])
+    for kind in ("observable", "chosen"):
+        assert load_config(overrides=[f"validate.models={kind}"])[0].validate.models == kind
+    with pytest.raises(ConfigError, match=r"validate\.min_model_visits"):
+        load_config(overrides=["validate.min_model_visits=-1"])
+    with pytest.raises(ConfigError, match=r"validate\.min_model_visits"):
+        load_config(overrides=["validate.min_model_visits=many"])
 
 
 def test_truth_adds_true_level(scenario: pd.DataFrame) -> None:
@@ -381,6 +430,8 @@ def test_cli_validate(
             "--n-limit",
             "1",
             "5",
+            "--set",
+            "validate.min_model_visits=0",  # the scenario's models have <= 10 visits
         ]
     )
     text = capsys.readouterr().out
@@ -389,6 +440,7 @@ def test_cli_validate(
     res, meta = read_results(out)
     assert sorted(res["n_limit"].unique()) == [1, 5]
     assert meta["config"]["validate"]["n_limits"] == [1, 5]
+    assert meta["config"]["validate"]["min_model_visits"] == 0  # the --set reached the run
     rc = validate_main(
         ["--steps", str(steps), "--policies", str(pol), "--out", str(out), "--quiet"]
     )

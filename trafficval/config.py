@@ -301,7 +301,7 @@ class ValidateConfig:
     alpha: float = 0.05
     n_limits: tuple[int, ...] = (1, 3, 5)
     floor: float = 0.01
-    floor_driver: bool = True
+    floor_driver: bool = False
     models: str = "observable"
     min_model_visits: int = 50
 

@@ -316,8 +316,8 @@ def chosen_summary(results: Any) -> list[dict[str, Any]]:
 
     rows: list[dict[str, Any]] = []
     for (n, model), g in results.groupby(["n_limit", "model"], observed=True):
-        row: dict[str, Any] = {"n_limit": int(n), "model": str(model), "compared": len(g),
-                               "accepted %": 100 * float(1 - g["rejected"].mean())}  # fmt: skip
+        row: dict[str, Any] = {"n_limit": int(n), "model": str(model), "states compared": len(g),
+                               "not rejected %": 100 * float(1 - g["rejected"].mean())}  # fmt: skip
         if "true_level" in g.columns:
             own = g[g["level"].to_numpy() == g["true_level"].to_numpy(dtype=float, na_value=np.nan)]
             row["true level accepted %"] = (

@@ -199,18 +199,25 @@ def censored_slots(
     lo_m: npt.ArrayLike,
     hi_m: npt.ArrayLike,
     sight_m: float,
+    *,
+    lane: npt.ArrayLike,
+    n_lanes: int,
 ) -> npt.NDArray[np.bool_]:
     """Slots that cannot be observed, shape (n, 5): empty, and the sight range leaves the road.
 
     An empty slot means "nobody within sight" only where the recorded road covers the
     sight range; past the section's end a neighbour may be there unrecorded, so its
     distance and motion classes are unknown. A slot with a recorded vehicle (at any
-    gap) is never censored: the road reaches at least that far.
+    gap) is never censored: the road reaches at least that far; nor is a slot on a lane
+    that is not there (left of lane 1, right of lane ``n_lanes``): it is empty by
+    construction, wherever the ego is.
 
     Parameters
     ----------
     index : array of int, shape (n, 5)
         :attr:`Neighbours.index` (-1: no vehicle recorded in the slot).
+    lane : array of int, shape (n,), keyword-only
+        The ego's lane (1 = leftmost); ``n_lanes`` the modelled lanes.
     y_m, lo_m, hi_m : array of float, shape (n,)
         The ego's position and the road's recorded ends at its instant
         (:func:`section_edges`).
@@ -219,7 +226,10 @@ def censored_slots(
     """
     idx = np.asarray(index, dtype=np.int64)
     y = np.asarray(y_m, dtype=np.float64)
-    empty = idx < 0
+    ln = np.asarray(lane, dtype=np.int64)
+    offset = np.array([o for _, o, _ in SLOT_GEOMETRY])
+    side = ln[:, None] + offset[None, :]
+    empty = (idx < 0) & (side >= 1) & (side <= n_lanes)
     ahead = np.array([a for _, _, a in SLOT_GEOMETRY])
     front_cut = (y + sight_m > np.asarray(hi_m, dtype=np.float64))[:, None]
     rear_cut = (y - sight_m < np.asarray(lo_m, dtype=np.float64))[:, None]

@@ -178,8 +178,9 @@ def decision_steps(frames: pd.DataFrame, config: Config) -> tuple[pd.DataFrame, 
         pos_dec = np.searchsorted(at_decision, start)
         y_start = y[start]
         cut = censored_slots(
-            nb.index[pos_in_cand], y_start, lo[pos_dec], hi[pos_dec], config.spaces.sight_m
-        ).any(axis=1)
+            nb.index[pos_in_cand], y_start, lo[pos_dec], hi[pos_dec], config.spaces.sight_m,
+            lane=lane[start], n_lanes=max(config.ingest.modelled_lanes),
+        ).any(axis=1)  # fmt: skip
         stats.excluded["censored_edge"] = int(cut.sum())
         start, end = start[~cut], end[~cut]
         gap, closing = gap[~cut], closing[~cut]

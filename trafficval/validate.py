@@ -27,8 +27,8 @@ at ``alpha``. The steps, in order:
    ``P(D_n >= D)`` where ``D_n`` is the statistic of the *raw* empirical CDF of ``n``
    draws from ``p_f`` - the exact discrete null of :mod:`trafficval.stats` (binomial
    chain over the 7 ordered categories, Conover 1972) - two-sided, either exact
-   (``method = "exact"``) or Conover's ``P(D+ >= D) + P(D- >= D)`` (``"conover"``,
-   the default, as in the paper). ``rejected = pvalue <= alpha``.
+   (``method = "exact"``, the default) or Conover's ``P(D+ >= D) + P(D- >= D)``
+   (``"conover"``, as in the paper). ``rejected = pvalue <= alpha``.
 
    With ``floor_driver = False`` this is a valid test of H0: "the driver's actions in
    s are n draws from p_f" (discrete KS is conservative). With ``floor_driver = True``
@@ -231,7 +231,8 @@ def compare(
         is False (the uniform baseline, a rule such as level-0) is compared in every
         state the driver visited ``n_limit`` times.
     config : ValidateConfig
-        ``method``, ``alpha``, ``n_limits``, ``floor``, ``floor_driver``.
+        ``method``, ``alpha``, ``n_limits``, ``floor``, ``floor_driver``,
+        ``min_model_visits``.
     truth : DataFrame, optional
         Generating level per driver (:func:`read_truth`); adds ``true_level``.
     progress : callable, optional

@@ -5,7 +5,9 @@ Imported as ``from support.<module> import ...``: pytest puts ``tests/`` on
 
 * :mod:`support.ngsim`: small NGSIM trajectory files (the FHWA columns, in feet, in
   every layout the readers accept) whose every value is known by construction; for
-  the ingest and decision-step tests.
+  the ingest and decision-step tests; :func:`~support.ngsim.literal_config` is the
+  literal procedure (no censored edges, raw speeds, 0.1 m/s stable band) that the
+  tests of the mechanics on such tracks run with.
 * :mod:`support.validation`: the two inputs of a validation, tiny decision-step
   tables and policies whose comparisons are known; for the validate, report,
   policy-file and train tests.

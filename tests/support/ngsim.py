@@ -9,11 +9,32 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from trafficval.config import FEET_TO_M
+from trafficval.config import FEET_TO_M, Config, load_config
 from trafficval.ingest import CSV_COLUMNS, WHITESPACE_COLUMNS
 
 # the clock origin of the real 08:05-08:20 US-101 period (Global_Time - 100 ms * Frame_ID)
 GLOBAL_TIME_ORIGIN_MS = 1118847842000
+
+LITERAL: tuple[str, ...] = (
+    "ingest.censor_edges=false",
+    "ingest.kinematics='raw'",
+    "spaces.stable_mps=0.1",
+)
+"""``--set`` overrides for the literal procedure on hand-made tracks: no censored edge
+slots (a lone vehicle's steps are used, its empty slots absent), the file's own
+speeds (exact by construction here) and the authors' 0.1 m/s stable band. The
+defaults (trafficval/defaults.toml) differ on purpose, for real NGSIM data."""
+
+
+def literal_config(*overrides: str) -> Config:
+    """The config of :data:`LITERAL`, plus ``overrides`` (later wins)."""
+    config, _ = load_config(overrides=[*LITERAL, *overrides])
+    return config
+
+
+def literal_flags() -> list[str]:
+    """:data:`LITERAL` as command-line flags: ``--set KEY=VALUE`` for each."""
+    return [arg for o in LITERAL for arg in ("--set", o)]
 
 
 @dataclass

@@ -14,21 +14,52 @@ from trafficval.cli.common import (
     run_guarded,
     seed_arg,
 )
+from trafficval.config import NOISE_MODELS
 from trafficval.policy import PolicyError
+
+
+def _window_arg(text: str) -> float:
+    """An argparse type: a window length in metres, finite and >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected metres, got {text!r}") from None
+    if not 0.0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a length >= 0 m, got {text}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="trafficval synth",
-        description="Simulate US-101-like ring traffic whose drivers are a known, equal mixture "
-        "of level-k drivers and write it as an NGSIM trajectory file "
-        "(DIR/synthetic-us101.txt) with DIR/truth.csv (vehicle id -> level). Level 0 is the "
-        "rule; levels >= 1 come from --policies (trained there first if missing).",
+        description="Simulate US-101-like traffic whose drivers are a known, equal mixture "
+        "of level-k drivers, record it as NGSIM would (a 640 m window of a longer ring, a "
+        "new vehicle id per passage, NGSIM's measurement noise) and write it as an NGSIM "
+        "trajectory file (DIR/synthetic-us101.txt.gz) with DIR/truth.csv (vehicle id -> "
+        "level). Level 0 is the rule; levels >= 1 come from --policies (trained there first "
+        "if missing).",
+        epilog="examples:\n"
+        "  trafficval synth --out synthetic                 # like NGSIM: window, noise\n"
+        "  trafficval synth --out clean --noise none        # the window, no noise\n"
+        "  trafficval synth --out ring --window 0           # the whole ring, one id per "
+        "driver, noise-free (synthetic-us101.txt)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument(
-        "--minutes", type=minutes_arg, default=10.0, help="simulated minutes (default 10)"
-    )
+        "--minutes", type=minutes_arg, default=None,
+        help="simulated minutes (default synth.minutes, 10)",
+    )  # fmt: skip
+    p.add_argument(
+        "--window", type=_window_arg, default=None, metavar="M",
+        help="record only [0, M) m of the ring, a new id per passage (default synth.window_m, "
+        "640, the US-101 study area); 0 records the whole ring noise-free",
+    )  # fmt: skip
+    p.add_argument(
+        "--noise", choices=NOISE_MODELS, default=None,
+        help="measurement noise on positions and speeds (default synth.noise, ngsim: the model "
+        "estimated from the real slices, trafficval/measurement.py)",
+    )  # fmt: skip
     p.add_argument(
         "--levels",
         type=int,
@@ -36,9 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=[0, 1, 2, 3],
         help="levels to mix (default 0 1 2 3)",
     )
-    p.add_argument(
-        "--envs", type=int, default=4, help="rings of sim.n_vehicles drivers (default 4)"
-    )
+    p.add_argument("--envs", type=int, default=None, help="rings (default synth.envs, 4)")
     p.add_argument(
         "--policies", default=None, metavar="DIR",
         help="policy folder (default: DIR/policies, trained with the train settings if missing)",
@@ -52,6 +81,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def body() -> int:
+        from dataclasses import replace
         from pathlib import Path
 
         from tqdm import tqdm
@@ -61,6 +91,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         check_output_dir(args.out, what="--out")
         config, _ = resolve_config(args)
+        synth = config.synth
+        if args.window is not None:
+            synth = replace(synth, window_m=args.window)
+        if args.noise is not None:
+            synth = replace(synth, noise=args.noise)
+        config = replace(config, synth=synth)
         seed = config.train.seed if args.seed is None else args.seed
         out = Path(args.out)
         pol_dir = Path(args.policies) if args.policies else out / "policies"
@@ -68,11 +104,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         bars = BarProgress(args.quiet, max(args.levels))
         policies = ensure_policies(pol_dir, args.levels, config, progress=bars)
-        n_steps = max(1, round(args.minutes * 60.0 / config.sim.step_s))
+        minutes = config.synth.minutes if args.minutes is None else args.minutes
+        n_steps = max(1, round(minutes * 60.0 / config.sim.step_s))
         with tqdm(total=n_steps, desc="simulate", unit="step", leave=False,
                   disable=args.quiet or None) as bar:  # fmt: skip
             result = synthesize(
-                out, policies, config, minutes=args.minutes, envs=args.envs, seed=seed,
+                out, policies, config, minutes=minutes, envs=args.envs, seed=seed,
                 on_step=lambda _k: bar.update(1),
             )  # fmt: skip
         rows = [("levels", " ".join(map(str, result.levels))), *result.summary.rows_for_print()]

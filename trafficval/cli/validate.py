@@ -42,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--method",
         choices=("conover", "exact"),
         default=None,
-        help="two-sided p-value (default: validate.method, conover)",
+        help="two-sided p-value (default: validate.method, exact)",
     )
     p.add_argument(
         "--n-limit",

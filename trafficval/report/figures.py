@@ -88,7 +88,11 @@ def _sorted_stairs(ax: matplotlib.axes.Axes, values: npt.ArrayLike, **kw: object
     v = np.sort(np.asarray(values, dtype=np.float64))[::-1]
     if v.size == 0:
         return 0
-    ax.stairs(v, np.linspace(0.0, 100.0, v.size + 1), baseline=None, **kw)  # type: ignore[arg-type]
+    # one step per run of equal values: the same line, drawn from a few hundred segments
+    # instead of one per driver (per-driver percentages take few distinct values)
+    starts = np.concatenate([[0], np.flatnonzero(v[1:] != v[:-1]) + 1])
+    edges = 100.0 * np.concatenate([starts, [v.size]]) / v.size
+    ax.stairs(v[starts], edges, baseline=None, **kw)  # type: ignore[arg-type]
     return int(v.size)
 
 
@@ -159,8 +163,10 @@ def difference(diffs: Sequence[tuple[str, pd.Series, str]], title: str) -> Figur
             )
             continue
         drawn = True
-        x = np.linspace(0.0, 100.0, v.size + 1)
         better, worse = (v > 0).mean() * 100, (v < 0).mean() * 100
+        starts = np.concatenate([[0], np.flatnonzero(v[1:] != v[:-1]) + 1])  # runs, as above
+        x = 100.0 * np.concatenate([starts, [v.size]]) / v.size
+        v = v[starts]
         lab = f"{label}: better for {better:.1f} %, worse for {worse:.1f} % of drivers"
         if i == 0:
             xx = np.repeat(x, 2)[1:-1]

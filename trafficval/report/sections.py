@@ -252,6 +252,7 @@ _EXCLUDED = {
     "partial_last": "steps excluded: partial last step of a track",
     "missing_frames": "steps excluded: frames missing within the step",
     "off_mainline": "steps excluded: on or into a lane that is not modelled",
+    "censored_edge": "steps excluded: a neighbour slot censored by the road's end",
 }
 """Reader's labels of the ingest's exclusion reasons (rows of the file, or decision steps)."""
 

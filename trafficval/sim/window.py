@@ -320,7 +320,12 @@ def write_fhwa(
     out = Path(path)
     with atomic_path(out) as tmp:
         raw = open(tmp, "wb")
-        fh = gzip.GzipFile(fileobj=raw, mode="wb", compresslevel=1) if out.suffix == ".gz" else raw
+        # no name, no time in the gzip header: the same run gives the same bytes
+        fh = (
+            gzip.GzipFile(filename="", fileobj=raw, mode="wb", compresslevel=1, mtime=0)
+            if out.suffix == ".gz"
+            else raw
+        )
         try:
             for a in range(0, n, chunk_rows):
                 b = min(a + chunk_rows, n)
