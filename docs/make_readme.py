@@ -20,11 +20,9 @@ user's second ``trafficval run`` would:
 2. ``trafficval run --data tests/data/ngsim/us101_commonroad_scenes.txt.gz``: the
    real US-101 scenes bundled with the tests, against the same policies
    (``reports/us101/``);
-3. ``trafficval validate --steps reports/demo/steps.parquet --policies
-   reports/demo/policies --truth reports/demo/synthetic/truth.csv --method exact
-   --out reports/demo-policy-tables.parquet``: the demo's drivers against the policy
-   tables themselves rather than their observable action distributions (the README's
-   caveat on chosen versus observed actions).
+   Both runs test the drivers against each level's observable action distribution
+   and, as a secondary result kept in the results' metadata, against the policy
+   tables (chosen actions: the README's caveat).
 
 ``DIR/make_readme.json`` records the commands, their wall times and their printed
 summaries, ``DIR/<run>.log`` their output. Then every generated part of README.md,
@@ -74,27 +72,21 @@ README = REPO / "README.md"
 COMMAND = "python docs/make_readme.py"
 MANIFEST = "make_readme.json"
 REAL_DATA = "tests/data/ngsim/us101_commonroad_scenes.txt.gz"
-MAIN_N_LIMIT = 5  # the n_limit the README quotes (the paper's strictest)
+MAIN_N_LIMIT = 3  # the n_limit the README quotes (issue 13's targets are stated there)
 
 # name -> the command as the README shows it (run from the checkout; paths relative to it)
 RUNS: dict[str, list[str]] = {
     "demo": ["run", "--demo"],
     "real": ["run", "--data", REAL_DATA],
-    "policy_tables": [
-        "validate", "--steps", "reports/demo/steps.parquet", "--policies", "reports/demo/policies",
-        "--truth", "reports/demo/synthetic/truth.csv", "--method", "exact",
-        "--out", "reports/demo-policy-tables.parquet",
-    ],
 }  # fmt: skip
 OUTPUTS = {
     "demo": "reports/demo",
     "real": "reports/us101",
-    "policy_tables": "reports/demo-policy-tables.parquet",
 }
 BLOCKS = ("demo", "learners", "observable", "real")
 """The generated parts of README.md, in page order."""
 FIGURES = {
-    "docs/demo-recovery-confusion.png": f"recovery_confusion_n{MAIN_N_LIMIT}.png",
+    "docs/demo-recovery-confusion.png": f"recovery_confusion_n{MAIN_N_LIMIT}.png",  # n_limit 3
     "docs/demo-training-reward.png": "training-reward.png",
 }
 """README figure -> the demo report's PNG it is a copy of."""
@@ -420,6 +412,9 @@ def demo_block(work: Work) -> str:
     rec = work.csv("demo", "recovery").set_index("n_limit")
     n = MAIN_N_LIMIT if MAIN_N_LIMIT in rec.index else int(rec.index.max())
     r = rec.loc[n]
+    bayes = work.csv("demo", "recovery_bayes").set_index("n_limit").loc[n]
+    drivers_col = next(c for c in rec.columns if c.startswith("drivers (>="))
+    min_states = int(re.search(r">= (\d+)", drivers_col).group(1))  # type: ignore[union-attr]
     if run["summary"].get("policies", "").startswith("trained"):
         trained = "the policies trained in the run"
     else:
@@ -427,15 +422,19 @@ def demo_block(work: Work) -> str:
     first = _para(
         f"From the demo report (`{run['command']}`, {_settings(work)}{_timing(work, run)}, "
         f"{trained}; "
-        f"{int(steps.get('drivers', 0)):,} synthetic drivers, "
-        f"{int(steps.get('decision_steps', 0)):,} decision steps): each true level against the "
-        "level whose model is accepted in most of the driver's states "
-        f"({validate.get('method', '?')} test, alpha = {validate.get('alpha', '?')}, "
-        f"n_limit = {n}). The generating level is accepted in "
+        f"{int(steps.get('drivers', 0)):,} synthetic drivers (passages of the 640 m window), "
+        f"{int(steps.get('decision_steps', 0)):,} decision steps), run exactly as real data "
+        "are: the synthetic file is recorded through the observation window with NGSIM's "
+        "measurement noise, ingested by the same code, and tested against each level's "
+        f"observable model ({validate.get('method', '?')} test, alpha = "
+        f"{validate.get('alpha', '?')}, n_limit = {n}). The generating level is accepted in "
         f"{_pct(r['true level accepted %'])} of {int(r['states compared (true level)']):,} "
-        f"compared states, the uniform baseline rejected in {_pct(r['uniform rejected %'])}, "
-        f"and {_pct(r['drivers identified %'])} of the {int(r['drivers']):,} drivers compared "
-        "for every level are identified."
+        f"compared states, the uniform baseline in {_pct(r['uniform accepted %'])}, and "
+        f"{_pct(r['drivers identified %'])} of the {int(r[drivers_col]):,} drivers with >= "
+        f"{min_states} states compared for every level are identified; the Bayes-optimal "
+        "classifier (likelihood ratio with the true observable models) identifies "
+        f"{_pct(bayes['Bayes, compared cells %'])} of them from the same cells and "
+        f"{_pct(bayes['Bayes, all steps %'])} from all their steps."
     )
     return f"""\
 {first}
@@ -481,27 +480,26 @@ def observable_block(work: Work) -> str:
     ]  # fmt: skip
     if not obs:
         raise ReadmeError(f"{work.out('demo')}/results.parquet: no observable-action models")
-    clamped = [100 * float(m["clamped_share"]) for m in obs]
-    differs = [100 * float(m["observed_not_chosen_share"]) for m in obs]
-    v_max = float(work.policies("demo")[0]["sim"]["v_max_mps"]) * 3.6
-    from trafficval.recovery import recovery
-    from trafficval.validate import read_results
-
-    tables, _ = read_results(work.out("policy_tables"))
-    rec = recovery(tables, n_limit=MAIN_N_LIMIT)
+    agree = obs[0].get("agreement", {})
+    chosen = pd.DataFrame(meta.get("chosen_actions", []))
+    if chosen.empty:
+        raise ReadmeError(f"{work.out('demo')}/results.parquet: no chosen-action results")
+    c = chosen[(chosen["n_limit"] == MAIN_N_LIMIT) & (chosen["model"] != "uniform")]
+    own = float(np.average(c["true level accepted %"], weights=c["states compared"]))
     return _para(
         "**Chosen and observed actions differ.** A policy gives the action a driver chooses; "
-        "NGSIM-style data show what it did. In the demo's simulated traffic a speed bound (the "
-        f"cap is {v_max:.0f} km/h) is reached in {_range(clamped)}% of vehicle-steps, and a "
-        'driver there who "accelerates" is seen to maintain: the data\'s action differs from '
-        f"the chosen one in {_range(differs)}% of all steps. The demo therefore tests its "
-        "synthetic drivers against each level's *observable* action distribution, estimated "
-        "from an independent simulation of the same traffic. Against the policy tables "
-        f"directly (`{work.run('policy_tables')['command']}`) the generating level is accepted "
-        f"in only {_pct(100 * rec.acceptance, 0)} of {rec.compared_states:,} compared states at "
-        f"n_limit = {MAIN_N_LIMIT}, for this reason alone. For real data the models are the "
-        "policy tables, as in the paper; the same gap applies to them and is worth keeping in "
-        f"mind. {_stamp(work, source='the demo run and the command above')}",
+        "a trajectory file shows what it did, through the speed bounds, collisions, NGSIM's "
+        "measurement noise and the section's ends. In the demo's model recording the chosen "
+        f"action matches the recorded class in {_pct(100 * float(agree['chosen']))} of "
+        f"{int(agree['steps']):,} steps (the ingest recovers the simulated class in "
+        f"{_pct(100 * float(agree['action']))} and the simulated state in "
+        f"{_pct(100 * float(agree['state']))}: the noise is in the band of a 1 s step). So "
+        "real data and the demo are tested against each level's *observable* action "
+        'distribution (`validate.models = "observable"`), made by the same recording and '
+        "ingest from an independent simulation. Against the policy tables (the paper's "
+        "literal procedure, kept as a secondary result in every report) the demo's generating "
+        f"level is accepted in only about {_pct(own, 0)} of its compared states at n_limit = "
+        f"{MAIN_N_LIMIT}, for this reason alone. {_stamp(work, 'demo')}",
         bullet=True,
     )
 
@@ -565,6 +563,7 @@ def real_block(work: Work) -> str:
     missing = int(excluded.get("missing_frames", 0))
     last = max(drivers)
     reused = run["summary"].get("policies", "").startswith("reused")
+    origin = "reused from the demo run" if reused else "trained in this run"
     first = _para(
         f"That gives {scenes_of(steps, step_frames)} scenes (pieces of the recording disjoint "
         f"in time), {int(summary.get('vehicles', 0)):,} vehicle tracks and "
@@ -573,17 +572,20 @@ def real_block(work: Work) -> str:
         f"({int(excluded.get('partial_first', 0)):,} partial first and "
         f"{int(excluded.get('partial_last', 0)):,} partial last steps, "
         f"{int(excluded.get('off_mainline', 0)):,} steps off the modelled lanes {lanes_txt} "
-        "(the auxiliary lane and the ramps)"
+        "(the auxiliary lane and the ramps), "
+        f"{int(excluded.get('censored_edge', 0)):,} steps with a neighbour slot censored by "
+        "the scene's end (the scenes are 100–300 m of road, the sight range 45 m)"
         + (f" and {missing:,} with missing frames" if missing else "")
         + " excluded), so a driver has only a few steps and very few states reach n_limit = 3 "
         "or 5: these numbers show what the output looks like, they are **not** a validation "
-        f"of the models. Policies: the default `trafficval train` (levels {min(levels)}–"
-        f"{max(levels)}), {'reused from the demo run' if reused else 'trained in this run'}; "
+        f"of the models. Models: the observable action distributions of levels 0–{max(levels)} "
+        f"(the default `trafficval train`, {origin}, "
+        "recorded and ingested like the data); "
         f"{str(validate.get('method', '?')).capitalize()} p-values, alpha = "
         f"{validate.get('alpha', '?')}; mean per-driver percentage of compared states "
         "successfully modelled (in brackets, where fewer than all: the drivers with a state "
-        "compared for that model; a level's state is compared only if the level's training "
-        "visited it at least n_limit times):"
+        "compared for that model; a level's state is compared only if its model is estimated "
+        f"from at least max(n_limit, {validate.get('min_model_visits', '?')}) recorded steps):"
     )
     after = _para(
         "With a handful of steps in a state, almost no action distribution can be rejected "

@@ -87,7 +87,7 @@ def test_level1_against_level0_is_consistent() -> None:
 
 def test_averaging_changes_only_the_exported_probabilities() -> None:
     final = lk.train_level(1, {}, tiny(average_fraction=0.0)).policy
-    mean = lk.train_level(1, {}, tiny(average_fraction=1.0)).policy
+    mean = lk.train_level(1, {}, tiny(average_fraction=1.0, average_min_visits=0)).policy
     np.testing.assert_array_equal(final.visits, mean.visits)  # same run, same learning
     assert final.q is not None and mean.q is not None
     np.testing.assert_array_equal(final.q, mean.q)
@@ -98,6 +98,25 @@ def test_averaging_changes_only_the_exported_probabilities() -> None:
     once = np.flatnonzero(mean.visits == 1)
     assert once.size
     np.testing.assert_allclose(mean.probs[once], 1.0 / N_ACTIONS, atol=1e-12)
+
+
+def test_only_the_converged_part_of_the_policy_is_averaged() -> None:
+    """With average_min_visits = m, a state's first m visits are left out of the mean."""
+    final = lk.train_level(1, {}, tiny(average_fraction=0.0)).policy
+    mean = lk.train_level(1, {}, tiny(average_fraction=1.0, average_min_visits=0)).policy
+    m = 2  # the tiny training visits a few states up to ~10 times
+    conv = lk.train_level(1, {}, tiny(average_fraction=1.0, average_min_visits=m)).policy
+    np.testing.assert_array_equal(conv.visits, mean.visits)  # the learning is the same
+    few = conv.visits <= m  # never averaged: the final policy
+    np.testing.assert_array_equal(conv.probs[few], final.probs[few])
+    many = np.flatnonzero(conv.visits > 2 * m)
+    assert many.size
+    # averaged over fewer, later visits: nearer the final policy than the full mean
+    d_conv = np.abs(conv.probs[many] - final.probs[many]).sum()
+    d_mean = np.abs(mean.probs[many] - final.probs[many]).sum()
+    assert d_conv < d_mean
+    with pytest.raises(ConfigError, match="average_min_visits"):
+        tiny(average_min_visits=-1)
 
 
 class RecordingSim(BatchedSim):

@@ -19,7 +19,10 @@ import pandas as pd
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-TINY = ["train.episodes=4", "train.steps_per_episode=50", "train.n_envs=2", "report.dpi=40"]
+TINY = [
+    "train.episodes=4", "train.steps_per_episode=50", "train.n_envs=2", "report.dpi=40",
+    "synth.minutes=1", "synth.envs=2", "synth.model_minutes=2", "synth.model_envs=2",
+]  # fmt: skip
 
 
 def _load_make_readme():
@@ -106,9 +109,7 @@ def test_summary_rows_are_read_from_the_printed_summary() -> None:
 def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A work folder of the script's runs, with tiny settings and 1 min of synthetic traffic."""
     root = tmp_path_factory.mktemp("make_readme") / "work"
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr("trafficval.pipeline.DEMO_MINUTES", 1.0)
-        mr.run_all(root, sets=TINY, quiet=True, log=lambda _: None)
+    mr.run_all(root, sets=TINY, quiet=True, log=lambda _: None)
     return root
 
 
@@ -159,23 +160,31 @@ def test_demo_block_has_the_recovery_table_numbers(
     manifest = json.loads((work / "make_readme.json").read_text())
     demo = manifest["runs"]["demo"]
     assert f"`{demo['command']}`" in block
-    rec = pd.read_csv(work / "reports" / "demo" / "recovery.csv").set_index("n_limit").loc[5]
+    rec = pd.read_csv(work / "reports" / "demo" / "recovery.csv").set_index("n_limit").loc[3]
+    bayes = pd.read_csv(work / "reports" / "demo" / "recovery_bayes.csv").set_index("n_limit")
     m = re.search(
-        r"accepted in (\S+)% of ([\d,]+) compared states, the uniform baseline rejected in "
-        r"(\S+)%, and (\S+)% of the ([\d,]+) drivers",
+        r"accepted in (\S+)% of ([\d,]+) compared states, the uniform baseline in "
+        r"(\S+)%, and (\S+)% of the ([\d,]+) drivers with >= 3 states compared for every "
+        r"level are identified; the Bayes-optimal classifier .*? identifies (\S+)% of them "
+        r"from the same cells and (\S+)% from all their steps",
         block,
     )
     assert m, block
     assert m.group(1) == f"{rec['true level accepted %']:.1f}"
     assert _int(m.group(2)) == rec["states compared (true level)"]
-    assert m.group(3) == f"{rec['uniform rejected %']:.1f}"
+    assert m.group(3) == f"{rec['uniform accepted %']:.1f}"
     assert m.group(4) == f"{rec['drivers identified %']:.1f}"
-    assert _int(m.group(5)) == rec["drivers"]
+    assert _int(m.group(5)) == rec["drivers (>= 3 common states)"]
+    assert m.group(6) == f"{bayes.loc[3, 'Bayes, compared cells %']:.1f}"
+    assert m.group(7) == f"{bayes.loc[3, 'Bayes, all steps %']:.1f}"
     # drivers and steps as the run printed them
     printed = re.match(r"([\d,]+) \(([\d,]+) drivers\)", demo["summary"]["decision steps"])
     assert printed
     steps, drivers = printed.groups()
-    steps_m = re.search(r"([\d,]+) synthetic drivers, ([\d,]+) decision steps", block)
+    steps_m = re.search(
+        r"([\d,]+) synthetic drivers \(passages of the 640 m window\), ([\d,]+) decision steps",
+        block,
+    )
     assert steps_m and steps_m.groups() == (drivers, steps)
     # the wall and CPU time of the run, as measured
     t = re.search(
@@ -206,7 +215,7 @@ def test_real_block_has_the_headline_table_and_the_ingest_counts(
     header = next(r for r in block.splitlines() if r.startswith("| n_limit"))
     names = {"level-k combined": "combined", "combined, Bonferroni": "combined_bonferroni"}
     models = [names.get(c.strip(), c.strip()) for c in header.strip("|").split("|")[2:]]
-    assert models[:4] == ["level-1", "level-2", "level-3", "uniform"]
+    assert models[:5] == ["level-0", "level-1", "level-2", "level-3", "uniform"]
     assert [int(r.split("|")[1]) for r in rows] == [1, 3, 5]
     for row in rows:
         cells = [c.strip() for c in row.strip("|").split("|")]
@@ -223,7 +232,7 @@ def test_real_block_has_the_headline_table_and_the_ingest_counts(
     m = re.search(
         r"That gives (\d+) scenes .*?, ([\d,]+) vehicle tracks and ([\d,]+) decision steps of "
         r"([\d,]+) drivers \(([\d,]+) partial first and ([\d,]+) partial last steps, ([\d,]+) "
-        r"steps off the modelled lanes 1–5",
+        r"steps off the modelled lanes 1–5 .*?, ([\d,]+) steps with a neighbour slot censored",
         text,
     )
     assert m, text
@@ -231,7 +240,7 @@ def test_real_block_has_the_headline_table_and_the_ingest_counts(
     assert [_int(g) for g in m.groups()[1:]] == [
         summary["vehicles"], summary["decision_steps"], summary["drivers"],
         summary["excluded"]["partial_first"], summary["excluded"]["partial_last"],
-        summary["excluded"]["off_mainline"],
+        summary["excluded"]["off_mainline"], summary["excluded"]["censored_edge"],
     ]  # fmt: skip
     assert f"the {_int(rows[-1].split('|')[2]):,} drivers with a state visited five" in text
 

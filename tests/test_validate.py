@@ -363,7 +363,7 @@ def test_results_round_trip_with_provenance(files: tuple[Path, Path], tmp_path: 
     pd.testing.assert_frame_equal(back, val.results)
     assert meta["kind"] == "validation-results"
     assert meta["config"]["validate"]["method"] == "exact"
-    assert meta["config"]["validate"]["floor_driver"] is True
+    assert meta["config"]["validate"]["floor_driver"] is False  # the textbook test (default)
     assert meta["config"]["spaces"]["lane_position"] is False
     assert meta["inputs"]["steps"]["sha256"] == file_sha256(steps)
     assert meta["inputs"]["steps"]["metadata"]["kind"] == "decision-steps"

@@ -274,6 +274,7 @@ class TrainConfig:
     seed: int = 2019
     mixture: bool = False
     average_fraction: float = 0.5
+    average_min_visits: int = 50
     save_level0: bool = False
 
     def __post_init__(self) -> None:
@@ -282,6 +283,7 @@ class TrainConfig:
         )
         if not 0 <= self.seed < 2**63:  # numpy's SeedSequence takes non-negative integers
             raise ConfigError(f"train.seed must be a non-negative integer, got {self.seed}")
+        _nonnegative(self, "train", "average_min_visits")
         if not 0.0 <= self.average_fraction <= 1.0:
             raise ConfigError(
                 f"train.average_fraction must be in [0, 1], got {self.average_fraction}"
@@ -338,9 +340,10 @@ class SynthConfig:
     model_minutes: float = 10.0
     model_envs: int = 8
     model_traffic: str = "mixture"
+    sensitivity_envs: int = 2
 
     def __post_init__(self) -> None:
-        _nonnegative(self, "synth", "window_m")
+        _nonnegative(self, "synth", "window_m", "sensitivity_envs")
         _positive(self, "synth", "ring_m", "minutes", "envs", "model_minutes", "model_envs")
         if self.noise not in NOISE_MODELS:
             raise ConfigError(

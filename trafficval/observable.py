@@ -328,3 +328,26 @@ def observable_models(
             excluded[r] = excluded.get(r, 0) + c
     steps = pd.concat(all_steps, ignore_index=True)
     return ObservableModels(models, agreement(steps), traffic, len(steps), excluded)
+
+
+def model_distance(
+    a: Mapping[int, Policy], b: Mapping[int, Policy], *, min_visits: int
+) -> list[dict[str, Any]]:
+    """Per level: how far two sets of observable models are apart where both are estimated.
+
+    The total variation distance between the two distributions of each state that both
+    models saw at least ``min_visits`` times, weighted by the first model's visits:
+    how much the traffic a level drives in changes what the data show of it.
+    """
+    rows: list[dict[str, Any]] = []
+    for k in sorted(set(a) & set(b)):
+        both = (a[k].visits >= min_visits) & (b[k].visits >= min_visits)
+        if not both.any():
+            rows.append({"level": k, "states": 0, "mean TV": float("nan")})
+            continue
+        tv = 0.5 * np.abs(a[k].probs[both] - b[k].probs[both]).sum(axis=1)
+        w = a[k].visits[both].astype(np.float64)
+        rows.append({"level": k, "states": int(both.sum()),
+                     "mean TV": float(np.average(tv, weights=w)),
+                     "90th percentile TV": float(np.quantile(tv, 0.9))})  # fmt: skip
+    return rows

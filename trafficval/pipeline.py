@@ -309,6 +309,45 @@ def make_observable_models(trained: Path, config: Config, directory: Path) -> Pa
     return _save_models(models, trained, directory)
 
 
+def traffic_sensitivity(
+    trained: Path, models_dir: Path, config: Config, out: Path, *, truth: Path | None
+) -> dict[str, Any]:
+    """The observable models made in the other traffic, and what they change.
+
+    A shorter recording (``synth.sensitivity_envs`` rings) in the traffic that
+    ``synth.model_traffic`` is not; the distance of its models from the used ones
+    (:func:`trafficval.observable.model_distance`) and the validation against them,
+    summarised like :func:`chosen_summary`.
+    """
+    from trafficval.config import MODEL_TRAFFIC
+    from trafficval.observable import model_distance, observable_models
+    from trafficval.policy import load_policy
+    from trafficval.synth import load_level_policies
+    from trafficval.validate import validate
+
+    other = next(t for t in MODEL_TRAFFIC if t != config.synth.model_traffic)
+    levels = [0, *range(1, config.train.levels + 1)]
+    generating = load_level_policies(trained, levels, config)
+    small = replace(config, synth=replace(config.synth, model_envs=config.synth.sensitivity_envs))
+    alt = observable_models(generating, small, seed=config.train.seed + 3, traffic=other).models
+    used = {k: load_policy(models_dir / f"level-{k}", spaces=config.spaces) for k in levels}
+    from trafficval.dataset import read_steps
+    from trafficval.validate import read_truth
+
+    steps, _ = read_steps(out / "steps.parquet")
+    res = validate(
+        steps, list(alt.values()), config.validate,
+        truth=read_truth(truth) if truth is not None else None,
+    ).results  # fmt: skip
+    return {
+        "traffic": other,
+        "used": config.synth.model_traffic,
+        "rings": config.synth.sensitivity_envs,
+        "distance": model_distance(used, alt, min_visits=config.validate.min_model_visits),
+        "results": chosen_summary(res),
+    }
+
+
 def chosen_summary(results: Any) -> list[dict[str, Any]]:
     """Per n_limit and model: compared states and % not rejected (and, with a truth, the
     generating level's acceptance), of a validation against the policy tables."""
@@ -449,6 +488,10 @@ def run(
             out_dir / "steps.parquet", trained, config.validate, truth_path=summary.truth
         )
         validation.metadata["chosen_actions"] = chosen_summary(chosen.results)
+        if config.synth.sensitivity_envs > 0:
+            validation.metadata["model_traffic_sensitivity"] = traffic_sensitivity(
+                trained, policies, config, out_dir, truth=summary.truth
+            )
     write_results(validation, out_dir / "results.parquet")
     done()
 

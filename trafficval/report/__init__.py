@@ -117,7 +117,7 @@ def default_sections() -> list[SectionBuilder]:
         _sections.data,
         training_diagnostics,
         recovery_section,
-        _sections.chosen_actions,
+        _sections.model_choices,
         _sections.provenance,
     ]
 

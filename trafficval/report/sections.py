@@ -350,22 +350,52 @@ def data(ctx: ReportContext) -> list[Section]:
     ]
 
 
-def chosen_actions(ctx: ReportContext) -> list[Section]:
-    """The secondary result: the same drivers against the policy tables (chosen actions)."""
-    rows = ctx.meta.get("chosen_actions")
-    if not rows:
+def model_choices(ctx: ReportContext) -> list[Section]:
+    """Secondary results: the policy tables (chosen actions) and the other model traffic."""
+    chosen = ctx.meta.get("chosen_actions")
+    sens = ctx.meta.get("model_traffic_sensitivity")
+    if not chosen and not sens:
         return []
-    table = pd.DataFrame(rows)
-    paras = [
-        "The paper's literal procedure, for comparison: the same decision steps tested "
-        "against the policy tables, i.e. the actions the level-k drivers choose, not the "
-        "ones a trajectory file records of them (speed bounds, collisions, measurement noise "
-        "and the section's edges come in between). It is not the headline because a "
-        "correct model is rejected there for what the data cannot show."
-    ]
-    return [Section("chosen-actions", "Chosen actions: the paper's literal procedure", paras,
-                    tables=[TableItem("chosen_actions", "States not rejected against the "
-                                      "policy tables", table)])]  # fmt: skip
+    paras: list[str] = []
+    tables: list[TableItem] = []
+
+    def ordered(rows: list[dict[str, object]], cols: list[str], by: list[str]) -> pd.DataFrame:
+        df = pd.DataFrame(rows)  # the metadata's JSON keeps no column order
+        df = df[[c for c in cols if c in df.columns]]
+        return df.sort_values([c for c in by if c in df.columns], kind="stable")
+
+    result_cols = ["n_limit", "model", "states compared", "not rejected %",
+                   "true level accepted %"]  # fmt: skip
+    if chosen:
+        paras.append(
+            "Chosen actions, the paper's literal procedure: the same decision steps tested "
+            "against the policy tables, i.e. the actions the level-k drivers choose, not the "
+            "ones a trajectory file records of them (speed bounds, collisions, measurement "
+            "noise and the section's edges come in between). It is not the headline because a "
+            "correct model is rejected there for what the data cannot show."
+        )
+        tables.append(TableItem("chosen_actions", "Chosen actions: states not rejected "
+                                "against the policy tables",
+                                ordered(chosen, result_cols, ["n_limit", "model"])))  # fmt: skip
+    if sens:
+        paras.append(
+            f"The traffic the observable models drive in is a choice: here "
+            f"'{sens.get('used', '?')}' (an equal mix of all levels: 'mixture'; level-k "
+            "drivers among level-(k-1) drivers, as in training: 'previous'). The models made "
+            f"in '{sens.get('traffic', '?')}' traffic ({sens.get('rings', '?')} rings, another "
+            "seed) are compared with them below: the total variation distance between the two "
+            "distributions of each state both estimate from enough visits (a distance near 0 "
+            "means the choice does not matter there), and the validation against them."
+        )
+        tables.append(TableItem("model_traffic_distance", "Observable models in the other "
+                                "traffic: distance from the ones used",
+                                ordered(sens.get("distance", []), ["level", "states", "mean TV",
+                                        "90th percentile TV"], ["level"])))  # fmt: skip
+        results = ordered(sens.get("results", []), result_cols, ["n_limit", "model"])
+        tables.append(TableItem("model_traffic_results", "Validation against the models in "
+                                "the other traffic", results))  # fmt: skip
+    return [Section("model-choices", "Other models: chosen actions, other traffic", paras,
+                    tables=tables)]  # fmt: skip
 
 
 def provenance(ctx: ReportContext) -> list[Section]:

@@ -262,6 +262,7 @@ class JaakkolaLearner:
         self._tol = float(self.config.tie_tolerance)
         self._avg_sum = np.zeros((0, A))  # (S, A) once averaging starts
         self._avg_n = np.zeros(0, dtype=np.int64)
+        self._avg_min = 0
         self._last_s = np.zeros(B, dtype=np.int64)
         self._last_c = np.zeros(B, dtype=np.int64)
         self._last_h = np.zeros(B)
@@ -392,7 +393,7 @@ class JaakkolaLearner:
             rsum=self._rsum_n, W=self._W, val=self._val, bh=self._bh, k=self._k, pi=self._pi,
             legal=self._legal, ep=self._ep, P=self._P, M=self._M, avg_sum=self._avg_sum,
             avg_n=self._avg_n, last_s=self._last_s, last_c=self._last_c, last_h=self._last_h,
-            eps=self._eps, tol=self._tol,
+            eps=self._eps, tol=self._tol, avg_min=self._avg_min,
         )  # fmt: skip
 
     @property
@@ -441,13 +442,19 @@ class JaakkolaLearner:
         self._W = np.zeros(self.n_traces)
         self._dirty = False
 
-    def start_averaging(self) -> None:
+    def start_averaging(self, min_visits: int = 0) -> None:
         """From the next :meth:`observe` on, collect the visit-weighted mean of π.
 
         Each observed trace adds π(·|s_b) as it was when the trace acted (before the
         step's update) to the state's sum; :attr:`averaged_policy` is then exactly the
-        expected action frequencies of the traces over the averaging window.
+        expected action frequencies of the traces over the averaging window. Only
+        visits of states already visited more than ``min_visits`` times count: π moves
+        from the uniform start by ε per visit, so its first visits are not yet what
+        the learner converges to.
         """
+        if min_visits < 0:
+            raise ValueError(f"min_visits must be >= 0, got {min_visits}")
+        self._avg_min = int(min_visits)
         if self._avg_n.shape[0] == 0:
             self._avg_sum = _table((self.n_states, self.n_actions))
             self._avg_n = np.zeros(self.n_states, dtype=np.int64)

@@ -42,6 +42,7 @@ class LearnerTables(NamedTuple):
     last_h: np.ndarray
     eps: float
     tol: float
+    avg_min: int  # a state's visits are averaged only once it has had more than this
 
 
 @nb.njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc", "nsz", "arcp", "contract"})
@@ -64,7 +65,8 @@ def observe_step(
     A+1, B) scaled traces, ``k`` (S, A+1) counts, ``pi`` (S, A), ``legal`` (S, A), ``ep``
     (S,) epoch of the last touch, ``P``/``M`` the epoch transfer factors. ``avg_sum`` (S,
     A) / ``avg_n`` (S,), unless empty, collect count·π(·|s) of the policy
-    the traces acted by (π before this update). Nothing is changed, and a negative code
+    the traces acted by (π before this update), in states visited more than
+    ``avg_min`` times so far (the converged part of π). Nothing is changed, and a negative code
     returned, if a state is outside the table (-1), an action outside [0, A) (-2) or a
     reward not finite (-3). Otherwise returns the number U of distinct
     states, written sorted to ``last_s[:U]`` with their counts in this step (``last_c``)
@@ -75,7 +77,7 @@ def observe_step(
     # built in this function: hence a named tuple argument, not a plain tuple renamed)
     rsum, W, val, bh, k, pi = tables.rsum, tables.W, tables.val, tables.bh, tables.k, tables.pi
     legal, ep, P, M = tables.legal, tables.ep, tables.P, tables.M
-    avg_sum, avg_n = tables.avg_sum, tables.avg_n
+    avg_sum, avg_n, avg_min = tables.avg_sum, tables.avg_n, tables.avg_min
     out_states, out_counts, out_entropy = tables.last_s, tables.last_c, tables.last_h
     eps, tol = tables.eps, tables.tol
     B = s.shape[0]
@@ -120,7 +122,7 @@ def observe_step(
         st = s[order[j0]]
         out_states[grp] = st
         out_counts[grp] = j_end - j0
-        if avg_n.shape[0] > 0:
+        if avg_n.shape[0] > 0 and k[st, A] > avg_min:
             avg_n[st] += j_end - j0
             for x in range(A):
                 avg_sum[st, x] += (j_end - j0) * pi[st, x]

@@ -54,9 +54,10 @@ that averages all past visits, so it overshoots and oscillates around the optimu
 its time average converges. ``probs`` is therefore the visit-weighted mean of the
 policy the learner *acted by* over the last ``train.average_fraction`` of the
 episodes: for state s, the mean of π_t(·|s) over the learner visits of s in that
-window — i.e. exactly the expected action frequencies of the trained learners in
+window once s has had more than ``train.average_min_visits`` visits (its converged
+part: the first visits still carry the uniform start) — i.e. exactly the expected action frequencies of the trained learners in
 that window, the thing the validation compares with drivers' action frequencies.
-States not visited in the window keep the final π (their last update). ``visits``
+States not visited so in the window keep the final π (their last update). ``visits``
 are the learner visits K(s) over the whole training (the validation's n_model(s));
 ``q`` and ``v`` the final Q and V.
 
@@ -321,7 +322,7 @@ def train_level(
         sim.spread_columns(L)
         averaging = ep >= avg_start
         if averaging:  # from now on: the policy the learners act by, weighted by visits
-            learner.start_averaging()
+            learner.start_averaging(tr.average_min_visits)
         # the episode's global steps in one compiled call (trafficval.rl.episode): act,
         # sim.step, observe, tracker.record, the reward-term sums and, every
         # NEIGHBOUR_EVERY steps, the neighbour count, exactly as a per-step loop
