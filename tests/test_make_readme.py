@@ -162,21 +162,22 @@ def test_demo_block_has_the_recovery_table_numbers(
     assert f"`{demo['command']}`" in block
     rec = pd.read_csv(work / "reports" / "demo" / "recovery.csv").set_index("n_limit").loc[3]
     bayes = pd.read_csv(work / "reports" / "demo" / "recovery_bayes.csv").set_index("n_limit")
+    pct = r"(n/a|[\d.]+%)"
     m = re.search(
-        r"accepted in (\S+)% of ([\d,]+) compared states, the uniform baseline in "
-        r"(\S+)%, and (\S+)% of the ([\d,]+) drivers with >= 3 states compared for every "
-        r"level are identified; the Bayes-optimal classifier .*? identifies (\S+)% of them "
-        r"from the same cells and (\S+)% from all their steps",
+        rf"accepted in {pct} of ([\d,]+) compared states, the uniform baseline in "
+        rf"{pct}, and {pct} of the ([\d,]+) drivers with >= 3 states compared for every "
+        rf"level are identified; the Bayes-optimal classifier .*? identifies {pct} of them "
+        rf"from the same cells and {pct} from all their steps",
         block,
     )
     assert m, block
-    assert m.group(1) == f"{rec['true level accepted %']:.1f}"
+    assert m.group(1) == mr._pct(rec["true level accepted %"])
     assert _int(m.group(2)) == rec["states compared (true level)"]
-    assert m.group(3) == f"{rec['uniform accepted %']:.1f}"
-    assert m.group(4) == f"{rec['drivers identified %']:.1f}"
+    assert m.group(3) == mr._pct(rec["uniform accepted %"])
+    assert m.group(4) == mr._pct(rec["drivers identified %"])
     assert _int(m.group(5)) == rec["drivers (>= 3 common states)"]
-    assert m.group(6) == f"{bayes.loc[3, 'Bayes, compared cells %']:.1f}"
-    assert m.group(7) == f"{bayes.loc[3, 'Bayes, all steps %']:.1f}"
+    assert m.group(6) == mr._pct(bayes.loc[3, "Bayes, compared cells %"])
+    assert m.group(7) == mr._pct(bayes.loc[3, "Bayes, all steps %"])
     # drivers and steps as the run printed them
     printed = re.match(r"([\d,]+) \(([\d,]+) drivers\)", demo["summary"]["decision steps"])
     assert printed
@@ -215,13 +216,20 @@ def test_real_block_has_the_headline_table_and_the_ingest_counts(
     header = next(r for r in block.splitlines() if r.startswith("| n_limit"))
     names = {"level-k combined": "combined", "combined, Bonferroni": "combined_bonferroni"}
     models = [names.get(c.strip(), c.strip()) for c in header.strip("|").split("|")[2:]]
-    assert models[:5] == ["level-0", "level-1", "level-2", "level-3", "uniform"]
+    # the levels (those with a compared state: the tiny models reach few), then uniform
+    levels = sorted(
+        m for m in head.index.get_level_values("model").unique() if m.startswith("level-")
+    )
+    assert models[: len(levels) + 1] == [*levels, "uniform"]
     assert [int(r.split("|")[1]) for r in rows] == [1, 3, 5]
     for row in rows:
         cells = [c.strip() for c in row.strip("|").split("|")]
         lim, drivers = int(cells[0]), _int(cells[1])
         assert drivers == head.loc[lim]["drivers"].max()
         for model, cell in zip(models, cells[2:], strict=True):
+            if cell == "–":  # no state compared for the model at this n_limit
+                assert (lim, model) not in head.index
+                continue
             m = re.fullmatch(r"(\d+\.\d)(?: \(([\d,]+)\))?", cell)
             assert m, cell
             expected = head.loc[(lim, model)]
@@ -236,7 +244,10 @@ def test_real_block_has_the_headline_table_and_the_ingest_counts(
         text,
     )
     assert m, text
-    assert int(m.group(1)) == 18  # the bundled file's scenes (tests/data/README.md)
+    # scenes with a decision step: the bundled file has 18 (tests/data/README.md), one of
+    # them too short to keep a step once the edge slots are censored
+    steps = pd.read_parquet(work / "reports" / "us101" / "steps.parquet")
+    assert int(m.group(1)) == mr.scenes_of(steps, 10) <= 18
     assert [_int(g) for g in m.groups()[1:]] == [
         summary["vehicles"], summary["decision_steps"], summary["drivers"],
         summary["excluded"]["partial_first"], summary["excluded"]["partial_last"],

@@ -81,7 +81,7 @@ def _bayes_rows(ctx: ReportContext, recs: list[Recovery]) -> pd.DataFrame | None
     steps = ctx.steps
     rows = []
     for r in recs:
-        if r.driver_keys is None or not len(r.driver_keys):
+        if r.driver_keys is None:
             continue
         res = ctx.results[(ctx.results["n_limit"] == r.n_limit) & (ctx.results["level"] >= 0)]
         n_models = res.groupby([*keys, "state"], observed=True)["level"].transform("nunique")

@@ -55,11 +55,11 @@ its time average converges. ``probs`` is therefore the visit-weighted mean of th
 policy the learner *acted by* over the last ``train.average_fraction`` of the
 episodes: for state s, the mean of π_t(·|s) over the learner visits of s in that
 window once s has had more than ``train.average_min_visits`` visits (its converged
-part: the first visits still carry the uniform start) — i.e. exactly the expected action frequencies of the trained learners in
-that window, the thing the validation compares with drivers' action frequencies.
-States not visited so in the window keep the final π (their last update). ``visits``
-are the learner visits K(s) over the whole training (the validation's n_model(s));
-``q`` and ``v`` the final Q and V.
+part: the first visits still carry the uniform start) — i.e. exactly the expected
+action frequencies of the trained learners in that window, the thing the validation
+compares with drivers' action frequencies. States not visited so in the window keep
+the final π (their last update). ``visits`` are the learner visits K(s) over the
+whole training (the validation's n_model(s)); ``q`` and ``v`` the final Q and V.
 
 Files (``DIR``) and cache check
 -------------------------------
