@@ -587,10 +587,18 @@ def real_block(work: Work) -> str:
         "compared for that model; a level's state is compared only if its model is estimated "
         f"from at least max(n_limit, {validate.get('min_model_visits', '?')}) recorded steps):"
     )
+    h1 = work.csv("real", "headline")
+    h1 = h1[(h1["set"] == "all") & (h1["n_limit"] == min(drivers))]
+    lv = h1[h1["model"].astype(str).str.startswith("level-")]["drivers"].astype(int)
+    first_lim = min(drivers)
     after = _para(
         "With a handful of steps in a state, almost no action distribution can be rejected "
         f"(n_limit = 1), and the {drivers[last]:,} drivers with a state visited "
-        f"{_ordinal_words(last)} are far too few to rank the models."
+        f"{_ordinal_words(last)} are far too few to rank the models. And only "
+        f"{_range(lv.tolist())} of the {drivers[first_lim]:,} drivers have a state compared "
+        f"with a given level at n_limit = {first_lim}: the observable models are estimated "
+        "from simulated traffic that does not yet look like US-101's (it crawls near the "
+        "10 km/h floor and has collisions), so many real states are rare or absent in it."
     )
     return f"{first}\n\n{table}\n\n{after}\n\n{_stamp(work, 'real')}"
 

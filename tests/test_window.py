@@ -117,3 +117,28 @@ def test_the_synthetic_ring_keeps_the_training_density() -> None:
     dens = CLEAN.sim.n_vehicles / CLEAN.sim.road_length_m
     assert cfg.sim.road_length_m == CLEAN.synth.ring_m
     assert abs(cfg.sim.n_vehicles / cfg.sim.road_length_m - dens) < 1e-3
+
+
+def test_the_synth_command_writes_the_window_or_the_whole_ring(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from trafficval.cli import main
+
+    args = ["--levels", "0", "--minutes", "1", "--envs", "1", "--quiet"]
+    assert main(["synth", "--out", str(tmp_path / "w"), "--noise", "none", *args]) == 0
+    files = sorted(p.name for p in (tmp_path / "w").iterdir())
+    assert files == ["synthetic-us101.meta.json", "synthetic-us101.txt.gz", "truth.csv"]
+    import json
+
+    meta = json.loads((tmp_path / "w" / "synthetic-us101.meta.json").read_text())
+    assert meta["synth"]["window_m"] == 640.0 and meta["synth"]["noise"] == "none"
+    # a clean window, smoothed by the default kinematics: only the smoothing's blur of the
+    # 1 s steps changes a class (the noise is what costs ~20 points: test_observable.py)
+    assert 0.95 < meta["summary"]["agreement"]["action"] < 1.0
+    assert main(["synth", "--out", str(tmp_path / "r"), "--window", "0", *args]) == 0
+    assert (tmp_path / "r" / "synthetic-us101.txt").is_file()
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        main(["synth", "--out", str(tmp_path / "x"), "--window", "-5", *args])
+    assert exit_.value.code == 2
+    assert "must be a length >= 0 m" in capsys.readouterr().err
