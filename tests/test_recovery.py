@@ -44,16 +44,18 @@ from trafficval.synth import load_level_policies, synthesize
 from trafficval.validate import read_truth, validate_files, write_results
 
 # the defaults (exact test, alpha 0.05, window, noise); a shorter model recording
-CONFIG, _ = load_config(overrides=["synth.model_envs=4", "train.episodes=60", "train.n_envs=6"])
+CONFIG, _ = load_config(overrides=["synth.model_envs=4"])
 N_LIMIT = 3
 
 
 def trained_policies(directory: Path) -> None:
-    """Level-1..3 policies of a shortened default training (60 episodes on 6 rings, ~50 s).
+    """Level-1..3 policies of the default training (~1 min on 2 cores).
 
     Trained policies, unlike random tables, drive traffic whose drivers stay in a
     few states for many steps, as real drivers do: only then do ~50 s tracks give
-    states compared at n_limit 3.
+    states compared at n_limit 3. A shortened training (60 episodes on 6 rings) gives
+    policies whose levels are harder to tell apart: the KS identification then stays
+    14 points below the Bayes-optimal one, the default training's 5-8.
     """
     from trafficval.rl.levelk import train_levels
 

@@ -29,22 +29,28 @@ def test_demo_and_data_exclude_each_other(capsys: pytest.CaptureFixture[str]) ->
 def test_demo_runs_end_to_end_and_recovers_the_known_drivers(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """``run --demo`` with a short training: synth -> ingest -> train -> validate -> report."""
+    """``run --demo`` with a short training: train -> synth -> ingest -> observable models ->
+    validate -> report."""
     from trafficval.recovery import ACCEPTANCE_TARGET, recovery
     from trafficval.validate import read_results
 
     out = tmp_path / "demo"
+    # a short training and short recordings: the mechanics of the whole run; the recovery
+    # targets on the real-data path are tests/test_recovery.py's
     quick = ["--set", "train.episodes=8", "--set", "train.steps_per_episode=100",
-             "--set", "train.n_envs=4"]  # fmt: skip
+             "--set", "train.n_envs=4", "--set", "synth.minutes=3", "--set", "synth.envs=2",
+             "--set", "synth.model_envs=2", "--set", "synth.sensitivity_envs=1"]  # fmt: skip
     assert main(["run", "--demo", "--out", str(out), *quick]) == 0
     printed = capsys.readouterr().out
     assert "SYNTHETIC" in printed and str(out / "index.html") in printed
     results, meta = read_results(out / "results.parquet")
     assert meta["config"]["validate"]["method"] == "exact"
-    rec = recovery(results, n_limit=5)
+    assert meta["config"]["validate"]["models"] == "observable"
+    rec = recovery(results, n_limit=1)
+    assert rec.compared_states > 1000
     assert rec.acceptance >= ACCEPTANCE_TARGET
-    assert rec.uniform_rejection > 5 * rec.true_rejection
-    assert rec.identified > 0.5
+    # the secondary results: the policy tables and the models in the other traffic
+    assert meta["chosen_actions"] and meta["model_traffic_sensitivity"]["traffic"] == "previous"
     page = (out / "index.html").read_text()
     assert "SYNTHETIC" in page and "Recovery of known drivers" in page
     # a second run reuses the trained policies and gives bit-identical results
