@@ -7,9 +7,12 @@ policy file, the trajectory and truth files, the training diagnostics without th
 times, the step and results tables) and prints a table: each output, its digest and
 whether it equals the one in ``benchmarks/reproduce.sha256``.
 
-The recorded digests were made at commit 69e5073 (before issue 12's restructuring of
-``trafficval.sim`` and ``trafficval.rl``) on the reference machine (x86-64, 2 cores,
-numpy 2 / numba 0.6x). The learner's kernel may reassociate sums (``fastmath``), so
+The recorded digests were first made at commit 69e5073 (before issue 12's restructuring
+of ``trafficval.sim`` and ``trafficval.rl``, which left all 31 unchanged) and recorded
+again after issue 13, which changed the results on purpose (the synthetic file through
+the 640 m window and NGSIM noise, smoothed kinematics, censored edges, stable band
+0.5 m/s, the converged part of the policy averaged), on the reference machine (x86-64,
+2 cores, numpy 2 / numba 0.6x). The learner's kernel may reassociate sums (``fastmath``), so
 another CPU or compiler version may legitimately give other digests: record them there
 first (``--record``) on a known-good commit, then compare.
 """
@@ -38,7 +41,7 @@ COMMANDS = (
     "synth --out {R}/syn --minutes 1 --levels 0 1 2 --envs 2 --policies {R}/pol --seed 5",
     "sim --policy {R}/pol/level-2 --out {R}/sim.txt --minutes 1 --envs 2 --seed 3",
     "sim --out {R}/simcut.txt --minutes 1 --seed 4 --seam cut",
-    "ingest {R}/syn/synthetic-us101.txt --out {R}/steps.parquet --no-cache",
+    "ingest {R}/syn/synthetic-us101.txt.gz --out {R}/steps.parquet --no-cache",
     "ingest {REAL} --out {R}/realsteps.parquet --no-cache",
     "validate --steps {R}/steps.parquet --policies {R}/pol --truth {R}/syn/truth.csv"
     " --out {R}/val.parquet",
@@ -63,7 +66,7 @@ def digests(root: Path) -> dict[str, str]:
         elif p.name.endswith(".diagnostics.csv"):
             d = pd.read_csv(p).drop(columns=["wall_time_s"])
             out[name] = _sha(d.to_csv(index=False).encode())
-        elif p.suffix in (".txt", ".csv"):
+        elif p.suffix in (".txt", ".csv", ".gz"):  # gzip headers carry no name or time
             out[name] = _sha(p.read_bytes())
         elif p.suffix == ".parquet":
             d = pd.read_parquet(p)
