@@ -23,12 +23,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="trafficval run",
         description="The whole job: read NGSIM files, train (or reuse) the level-k policies, "
-        "validate every driver against them and write the report. Without --data it uses the "
-        "files in data/ngsim/ (or $TRAFFICVAL_DATA); --demo runs offline on synthetic traffic "
-        "from known level-k drivers and adds the recovery proof to the report.",
+        "make each level's observable action distribution (the level simulated, recorded "
+        "through a 640 m window with NGSIM's noise, ingested like the data), validate every "
+        "driver against them and write the report. Without --data it uses the files in "
+        "data/ngsim/ (or $TRAFFICVAL_DATA); --demo runs the same path offline on synthetic "
+        "traffic from known level-k drivers, recorded the same way, and adds the recovery "
+        "proof to the report (no settings of its own: what it certifies is what real data "
+        "get).",
     )
     p.add_argument("--data", nargs="+", metavar="PATH", default=None, help="NGSIM files")
-    p.add_argument("--demo", action="store_true", help="synthetic data with a known answer")
+    p.add_argument("--demo", action="store_true",
+                   help="synthetic data with a known answer, on the real-data path")  # fmt: skip
     p.add_argument("--out", default=None, metavar="reports/NAME",
                    help="report folder (default reports/us101, or reports/demo)")  # fmt: skip
     p.add_argument("--seed", type=seed_arg, default=None, help="seed (default: train.seed)")
