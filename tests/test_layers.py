@@ -26,6 +26,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "trafficval.stats",
         "trafficval.kinematics",
         "trafficval.measurement",
+        "trafficval.realism",
     ),
     ("trafficval.steps", "trafficval.dataset", "trafficval.download"),
     (

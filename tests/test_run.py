@@ -51,6 +51,11 @@ def test_demo_runs_end_to_end_and_recovers_the_known_drivers(
     assert rec.acceptance >= ACCEPTANCE_TARGET
     # the secondary results: the policy tables and the models in the other traffic
     assert meta["chosen_actions"] and meta["model_traffic_sensitivity"]["traffic"] == "previous"
+    # realism: the data's steps against the models' recording, in the results and the report
+    realism = {r["quantity"]: r for r in meta["realism"]}
+    assert realism["speed"]["metric"] == "W1" and realism["speed"]["distance"] >= 0.0
+    assert 0.0 <= realism["collisions per vehicle-step"]["simulation"] < 1.0
+    assert (out / "realism.csv").is_file() and (out / "realism.png").is_file()
     page = (out / "index.html").read_text()
     assert "SYNTHETIC" in page and "Recovery of known drivers" in page
     # a second run reuses the trained policies and gives bit-identical results

@@ -268,6 +268,8 @@ class ObservableModels:
     traffic: str
     steps: int
     excluded: dict[str, int]
+    recording: pd.DataFrame | None = None  # the recorded decision steps (realism columns)
+    collision_share: float = float("nan")  # simulated vehicle-steps that are collisions
 
 
 def observable_models(
@@ -308,12 +310,14 @@ def observable_models(
         steps, stats = ingest_recording(rec, config)
         models = count_models(steps, levels, policies, config, base_meta)
         return ObservableModels(models, agreement(steps), traffic, len(steps),
-                                dict(stats.excluded))  # fmt: skip
+                                dict(stats.excluded), _realism_columns(steps),
+                                float(rec.run.collided.mean()))  # fmt: skip
     if traffic != "previous":
         raise ValueError(f"traffic must be 'mixture' or 'previous', got {traffic!r}")
     models = {}
     all_steps = []
     excluded: dict[str, int] = {}
+    collided = []
     for i, k in enumerate(levels):
         mix = {k: policies[k]} if k == 0 else {k: policies[k], k - 1: policies[k - 1]}
         # a quarter of level k among level k-1 (level 0 alone): enough steps of level k
@@ -324,10 +328,19 @@ def observable_models(
         steps, stats = ingest_recording(rec, config)
         models.update(count_models(steps, [k], policies, config, base_meta))
         all_steps.append(steps[steps["true_level"] == k])
+        collided.append(float(rec.run.collided.mean()))
         for r, c in stats.excluded.items():
             excluded[r] = excluded.get(r, 0) + c
     steps = pd.concat(all_steps, ignore_index=True)
-    return ObservableModels(models, agreement(steps), traffic, len(steps), excluded)
+    return ObservableModels(models, agreement(steps), traffic, len(steps), excluded,
+                            _realism_columns(steps), float(np.mean(collided)))  # fmt: skip
+
+
+def _realism_columns(steps: pd.DataFrame) -> pd.DataFrame:
+    """The columns of a recording that the realism comparison reads (compact)."""
+    from trafficval.realism import STEP_COLUMNS
+
+    return steps[[*STEP_COLUMNS, "true_level"]].reset_index(drop=True)
 
 
 def model_distance(

@@ -49,6 +49,8 @@ from trafficval.config import Config
 from trafficval.policy import RUN_ID, Policy
 
 DATA_SUFFIXES = (".txt", ".csv", ".zip", ".gz", ".bz2")
+RECORDING_NAME = "recording.parquet"
+"""The observable models' recorded decision steps, beside the models (realism)."""
 CACHE_MANIFEST = "SHA256SUMS"
 """Checksums of a policy-cache entry (``sha256sum -c`` format), written last."""
 
@@ -304,9 +306,30 @@ def make_observable_models(trained: Path, config: Config, directory: Path) -> Pa
     generating = load_level_policies(trained, levels, config)
     om = observable_models(generating, config, seed=config.train.seed + 2)
     extra = {"agreement": om.agreement.as_dict(), "model_steps_all": om.steps,
-             "excluded": om.excluded}  # fmt: skip
+             "excluded": om.excluded, "collision_share": om.collision_share}  # fmt: skip
     models = {k: replace(m, metadata={**m.metadata, **extra}) for k, m in om.models.items()}
-    return _save_models(models, trained, directory)
+    out = _save_models(models, trained, directory)
+    if om.recording is not None:  # the simulated side of the report's realism section
+        from trafficval.artifacts import write_parquet
+
+        write_parquet(om.recording, directory / RECORDING_NAME,
+                      {"kind": "observable-model recording", "collision_share":
+                       om.collision_share, "traffic": om.traffic})  # fmt: skip
+    return out
+
+
+def realism_rows(steps_path: Path, recording: Path) -> list[dict[str, Any]]:
+    """:func:`trafficval.realism.realism_table` of the data's steps and the model recording."""
+    from trafficval.artifacts import read_parquet
+    from trafficval.dataset import read_steps
+    from trafficval.realism import realism_table
+
+    data, _ = read_steps(steps_path)
+    sim, meta = read_parquet(recording)
+    share = meta.get("collision_share")
+    table = realism_table(data, sim, sim_collision_share=None if share is None else float(share))
+    return [{str(k): (None if isinstance(v, float) and v != v else v) for k, v in row.items()}
+            for row in table.to_dict(orient="records")]  # fmt: skip
 
 
 def traffic_sensitivity(
@@ -488,6 +511,9 @@ def run(
             out_dir / "steps.parquet", trained, config.validate, truth_path=summary.truth
         )
         validation.metadata["chosen_actions"] = chosen_summary(chosen.results)
+        recording = policies / RECORDING_NAME
+        if recording.is_file():
+            validation.metadata["realism"] = realism_rows(out_dir / "steps.parquet", recording)
         if config.synth.sensitivity_envs > 0:
             validation.metadata["model_traffic_sensitivity"] = traffic_sensitivity(
                 trained, policies, config, out_dir, truth=summary.truth

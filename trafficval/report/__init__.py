@@ -115,6 +115,7 @@ def default_sections() -> list[SectionBuilder]:
         _sections.headline_tables,
         _sections.per_n_limit,
         _sections.data,
+        _sections.realism,
         training_diagnostics,
         recovery_section,
         _sections.model_choices,

@@ -350,6 +350,71 @@ def data(ctx: ReportContext) -> list[Section]:
     ]
 
 
+def _recording_of(ctx: ReportContext) -> pd.DataFrame | None:
+    """The observable models' recorded steps, beside the models the results name."""
+    from pathlib import Path
+
+    from trafficval.artifacts import read_parquet
+
+    for item in ctx.meta.get("inputs", {}).get("policies", []):
+        path = Path(str(item.get("path", ""))).parent / "recording.parquet"
+        if path.is_file():
+            try:
+                return read_parquet(path)[0]
+            except (OSError, ValueError):
+                return None
+    return None
+
+
+def _realism_figure(data: pd.DataFrame, sim: pd.DataFrame) -> fg.Figure:
+    from trafficval.realism import QUANTITIES, values
+
+    fig = fg.new_figure(7.0, 5.0)
+    cont = [q for q in QUANTITIES if q.kind == "continuous"]
+    for i, q in enumerate(cont):
+        ax = fig.add_subplot(2, 2, i + 1)
+        d, s_ = values(data, q.name), values(sim, q.name)
+        both = np.concatenate([d, s_]) if d.size + s_.size else np.zeros(1)
+        lo, hi = np.nanquantile(both, [0.005, 0.995])
+        bins = np.linspace(lo, hi if hi > lo else lo + 1.0, 41)
+        for vals, label, style in ((d, "data", "-"), (s_, "simulation", "--")):
+            if vals.size:
+                ax.hist(np.clip(vals, bins[0], bins[-1]), bins=bins.tolist(), density=True,
+                        histtype="step", linestyle=style, linewidth=1.5,
+                        color="#0072B2" if label == "data" else "#D55E00", label=label)  # fmt: skip
+        ax.set_xlabel(f"{q.name} ({q.unit})")
+        ax.set_ylabel("density")
+        if i == 0:
+            ax.legend(fontsize="small", frameon=False)
+    fig.suptitle("Data and simulated traffic (the observable models' recording)")
+    return fig
+
+
+def realism(ctx: ReportContext) -> list[Section]:
+    """Data and simulation side by side: does the simulated traffic look like the data?"""
+    rows = ctx.meta.get("realism")
+    if not rows:
+        return []
+    table = pd.DataFrame(rows)[["quantity", "unit", "data", "simulation", "distance", "metric"]]
+    paras = [
+        "Does the simulated traffic look like the data? The simulated side is the observable "
+        "models' own recording: the levels simulated, recorded through the observation "
+        "window and the measurement model and ingested by the data's code, so both sides are "
+        "decision steps of one ingest. Continuous quantities: means and the 1-Wasserstein "
+        "distance W1 (in the quantity's unit); classes: the total variation distance TV. A "
+        "model that drives traffic unlike the data's is validated on states the data rarely "
+        "visit."
+    ]
+    figs = []
+    sim = _recording_of(ctx)
+    if sim is not None and ctx.steps is not None and len(ctx.steps):
+        figs.append(_figure(ctx, "realism", "Distributions of the data and of the simulated "
+                            "traffic.", _realism_figure(ctx.steps, sim)))  # fmt: skip
+    return [Section("realism", "Realism: data and simulated traffic", paras,
+                    tables=[TableItem("realism", "Data and simulation side by side", table)],
+                    figures=figs)]  # fmt: skip
+
+
 def model_choices(ctx: ReportContext) -> list[Section]:
     """Secondary results: the policy tables (chosen actions) and the other model traffic."""
     chosen = ctx.meta.get("chosen_actions")
