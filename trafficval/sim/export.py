@@ -371,6 +371,73 @@ def _write_truth(run: Run, sim: BatchedSim, ids: IntArray, path: Path) -> None:
     write_text_atomic(path, table.to_csv(index=False))
 
 
+@dataclass(frozen=True)
+class ChunkMotion:
+    """The 10 Hz motion of decision steps ``k0..k1-1`` (step T: the closing frame only).
+
+    Arrays of shape (K, J, B, N): step, frame in the step, ring, vehicle, on the
+    core's own kinematics (:func:`~trafficval.sim.motion.advance`); ``y_m`` is the
+    position on the ring, ``a_mps2`` the instantaneous acceleration (0 at a bound).
+    """
+
+    ks: IntArray  # the chunk's steps
+    last: npt.NDArray[np.bool_]  # per step: the closing frame (ks == T)
+    kk: IntArray  # ks clipped to T - 1 (a placeholder step for the closing frame)
+    j: IntArray  # frames within a step
+    y_m: FloatArray
+    v_mps: FloatArray
+    lane: IntArray
+    x_m: FloatArray
+    a_mps2: FloatArray
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(self.y_m.shape)
+
+
+def chunk_motion(run: Run, sim: BatchedSim, k0: int, k1: int, step_frames: int) -> ChunkMotion:
+    """Every frame of steps ``k0..k1-1`` of ``run``: lane changes switch ``Lane_ID`` half-way
+    and move ``Local_X`` linearly across the step (the module docstring)."""
+    cfg = sim.sim
+    T = run.y.shape[0]
+    L, dt, w = cfg.road_length_m, cfg.step_s, cfg.lane_width_m
+    ks = np.arange(k0, k1)
+    last = ks == T
+    kk = np.minimum(ks, T - 1)  # placeholder kinematics for the closing frame
+    j = np.arange(step_frames)
+    # per (step, frame-in-step, env, vehicle)
+    y0 = np.where(last[:, None, None], run.final_y[None], run.y[kk])[:, None]
+    v0 = np.where(last[:, None, None], run.final_v[None], run.v[kk])[:, None]
+    l0 = np.where(last[:, None, None], run.final_lane[None], run.lane[kk])[:, None]
+    a = np.where(last[:, None, None], 0.0, run.accel[kk])[:, None]
+    l1 = np.where(last[:, None, None], l0[:, 0], run.lane_end[kk])[:, None]
+    tau = (j * FRAME_S)[None, :, None, None]
+    disp, v = advance(v0, a, tau, cfg.v_min_mps, cfg.v_max_mps)
+    shape = disp.shape  # (K, J, B, N)
+    y = np.mod(y0 + disp, L)
+    lane = np.where(j[None, :, None, None] < step_frames // 2, l0, l1)
+    frac = tau / dt
+    x = np.broadcast_to((l0 - 0.5 + (l1 - l0) * frac) * w, shape)
+    a_inst = np.where((v0 + a * tau > cfg.v_max_mps) | (v0 + a * tau < cfg.v_min_mps), 0.0, a)
+    return ChunkMotion(ks, last, kk, j, y, v, lane, x, np.broadcast_to(a_inst, shape))
+
+
+def front_columns(
+    nb: Any, vid: IntArray, v_mps: FloatArray
+) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
+    """NGSIM's Preceding, Following, Space_Headway (m) and Time_Headway (s) of every row,
+    from its same-lane neighbours (:func:`~trafficval.scene.find_neighbours`): 0, 0, 0
+    and 9999.99 without a vehicle ahead, as in NGSIM."""
+    fidx = nb.index[:, Slot.FRONT]
+    has = fidx >= 0
+    prec = np.where(has, vid[np.maximum(fidx, 0)], 0)
+    foll = np.zeros(vid.size, dtype=np.int64)
+    foll[fidx[has]] = vid[has]
+    gap = np.where(has, nb.gap_m[:, Slot.FRONT], 0.0)
+    thw = np.where(has, gap / np.maximum(v_mps, 1e-9), NO_HEADWAY_S)
+    return prec, foll, gap, thw
+
+
 def _chunk_rows(
     run: Run,
     sim: BatchedSim,
@@ -389,27 +456,11 @@ def _chunk_rows(
 ) -> tuple[FloatArray, int]:
     """All rows of steps ``k0..k1-1`` (step T meaning the closing frame), frame-major."""
     cfg = sim.sim
-    T, B, _ = run.y.shape
-    L, dt, w = cfg.road_length_m, cfg.step_s, cfg.lane_width_m
-    ks = np.arange(k0, k1)
-    last = ks == T
-    kk = np.minimum(ks, T - 1)  # placeholder kinematics for the closing frame
-    j = np.arange(step_frames)
-    # per (step, frame-in-step, env, vehicle)
-    y0 = np.where(last[:, None, None], run.final_y[None], run.y[kk])[:, None]
-    v0 = np.where(last[:, None, None], run.final_v[None], run.v[kk])[:, None]
-    l0 = np.where(last[:, None, None], run.final_lane[None], run.lane[kk])[:, None]
-    a = np.where(last[:, None, None], 0.0, run.accel[kk])[:, None]
-    l1 = np.where(last[:, None, None], l0[:, 0], run.lane_end[kk])[:, None]
-    tau = (j * FRAME_S)[None, :, None, None]
-    disp, v = advance(v0, a, tau, cfg.v_min_mps, cfg.v_max_mps)
-    shape = disp.shape  # (K, J, B, N)
-    y = np.mod(y0 + disp, L)
-    lane = np.where(j[None, :, None, None] < step_frames // 2, l0, l1)
-    frac = tau / dt
-    x = (l0 - 0.5 + (l1 - l0) * frac) * w
-    a_inst = np.where((v0 + a * tau > cfg.v_max_mps) | (v0 + a * tau < cfg.v_min_mps), 0.0, a)
-    a_inst = np.broadcast_to(a_inst, shape)
+    B = run.y.shape[1]
+    L = cfg.road_length_m
+    m = chunk_motion(run, sim, k0, k1, step_frames)
+    ks, last, kk, j, shape = m.ks, m.last, m.kk, m.j, m.shape
+    y, v, lane, x, a_inst = m.y_m, m.v_mps, m.lane, m.x_m, m.a_mps2
     vid = np.broadcast_to(ids[ks][:, None], shape)
     frame = np.broadcast_to(
         (first_frame + step_frames * ks[:, None] + j[None, :])[:, :, None, None], shape
@@ -426,15 +477,9 @@ def _chunk_rows(
         (np.arange(K * J)[:, None] * B + np.arange(B)[None, :]).reshape(K, J, B, 1), shape
     ).ravel()
     nb = find_neighbours(grp, lane.ravel(), y.ravel(), v.ravel(), ring_length_m=L)
-    fidx = nb.index[:, Slot.FRONT]
-    has = fidx >= 0
     vid_flat = vid.ravel()
-    prec = np.where(has, vid_flat[np.maximum(fidx, 0)], 0)
-    gap = np.where(has, nb.gap_m[:, Slot.FRONT], 0.0)
-    foll = np.zeros(vid_flat.size, dtype=np.int64)
-    foll[fidx[has]] = vid_flat[has]
     v_flat = v.ravel()
-    thw = np.where(has, gap / np.maximum(v_flat, 1e-9), NO_HEADWAY_S)
+    prec, foll, gap, thw = front_columns(nb, vid_flat, v_flat)
     ly = (offset[None, None] + y).ravel()
     cols = [
         vid_flat,

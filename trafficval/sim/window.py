@@ -34,8 +34,7 @@ import pandas as pd
 
 from trafficval.config import FRAME_S
 from trafficval.sim.core import BatchedSim
-from trafficval.sim.export import Run
-from trafficval.sim.motion import advance
+from trafficval.sim.export import Run, chunk_motion
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
@@ -191,25 +190,10 @@ def _chunk(
     next_id: int,
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], npt.NDArray[np.bool_], IntArray, int]:
     """Rows of steps ``k0..k1-1`` (step T: the closing frame) inside the window."""
-    cfg = sim.sim
-    T, B, N = run.y.shape
-    L, dt, w = cfg.road_length_m, cfg.step_s, cfg.lane_width_m
-    ks = np.arange(k0, k1)
-    last = ks == T
-    kk = np.minimum(ks, T - 1)
-    j = np.arange(step_frames)
-    y0 = np.where(last[:, None, None], run.final_y[None], run.y[kk])[:, None]
-    v0 = np.where(last[:, None, None], run.final_v[None], run.v[kk])[:, None]
-    l0 = np.where(last[:, None, None], run.final_lane[None], run.lane[kk])[:, None]
-    a = np.where(last[:, None, None], 0.0, run.accel[kk])[:, None]
-    l1 = np.where(last[:, None, None], l0[:, 0], run.lane_end[kk])[:, None]
-    tau = (j * FRAME_S)[None, :, None, None]
-    disp, v = advance(v0, a, tau, cfg.v_min_mps, cfg.v_max_mps)
-    shape = disp.shape  # (K, J, B, N)
-    y = np.mod(y0 + disp, L)
-    lane = np.where(j[None, :, None, None] < step_frames // 2, l0, l1)
-    x = (l0 - 0.5 + (l1 - l0) * (tau / dt)) * w
-    a_inst = np.where((v0 + a * tau > cfg.v_max_mps) | (v0 + a * tau < cfg.v_min_mps), 0.0, a)
+    _, B, N = run.y.shape
+    m = chunk_motion(run, sim, k0, k1, step_frames)
+    ks, last, j, shape = m.ks, m.last, m.j, m.shape
+    y, v, lane, x, a_inst = m.y_m, m.v_mps, m.lane, m.x_m, m.a_mps2
     frame = np.broadcast_to(
         (first_frame + step_frames * ks[:, None] + j[None, :])[:, :, None, None]
         + span * np.arange(B)[None, None, :, None],
@@ -241,9 +225,9 @@ def _chunk(
         "frame": frame.reshape(K * J, B, N).ravel()[keep],
         "lane": lane.reshape(K * J, B, N).ravel()[keep],
         "y_m": y.reshape(K * J, B, N).ravel()[keep],
-        "x_m": np.broadcast_to(x, shape).reshape(K * J, B, N).ravel()[keep],
+        "x_m": x.reshape(K * J, B, N).ravel()[keep],
         "v_mps": v.reshape(K * J, B, N).ravel()[keep],
-        "a_mps2": np.broadcast_to(a_inst, shape).reshape(K * J, B, N).ravel()[keep],
+        "a_mps2": a_inst.reshape(K * J, B, N).ravel()[keep],
     }
     s = start.ravel()
     truth = {
@@ -285,8 +269,7 @@ def write_fhwa(
     from trafficval.artifacts import atomic_path
     from trafficval.config import FEET_TO_M
     from trafficval.scene import find_neighbours
-    from trafficval.sim.export import NO_HEADWAY_S, WIDTH_M
-    from trafficval.spaces import Slot
+    from trafficval.sim.export import WIDTH_M, front_columns
 
     n = len(frames)
     per = frames["period"].cat.codes.to_numpy().astype(np.int64)
@@ -296,13 +279,7 @@ def write_fhwa(
     v = frames["v_mps"].to_numpy(np.float64)
     lane = frames["lane"].to_numpy(np.int64)
     nb = find_neighbours(per * (int(frame.max()) + 1) + frame, lane, y, v)
-    fidx = nb.index[:, Slot.FRONT]
-    has = fidx >= 0
-    prec = np.where(has, vid[np.maximum(fidx, 0)], 0)
-    foll = np.zeros(n, dtype=np.int64)
-    foll[fidx[has]] = vid[has]
-    gap = np.where(has, nb.gap_m[:, Slot.FRONT], 0.0)
-    thw = np.where(has, gap / np.maximum(v, 1e-9), NO_HEADWAY_S)
+    prec, foll, gap, thw = front_columns(nb, vid, v)
     new = np.ones(n, dtype=bool)
     new[1:] = (vid[1:] != vid[:-1]) | (per[1:] != per[:-1])
     track = np.cumsum(new) - 1
