@@ -81,14 +81,10 @@ def run_scenario(sc: Scenario, config: Config, pol_dir: Path, work: Path) -> dic
     rec = recovery(res, n_limit=N_LIMIT, min_states=IDENTIFY_MIN_STATES)
     uni = res[(res["n_limit"] == N_LIMIT) & (res["model"].astype(str) == "uniform")]
     keys = list(DRIVER_KEYS)
-    lv = res[(res["n_limit"] == N_LIMIT) & (res["level"] >= 0)]
-    n_models = lv.groupby([*keys, "state"], observed=True)["level"].transform("nunique")
-    cells = lv[n_models == lv["level"].nunique()][[*keys, "state"]].drop_duplicates()
-    assert rec.driver_keys is not None
-    cells = cells.merge(rec.driver_keys, on=keys)
+    assert rec.driver_keys is not None and rec.cells is not None
     models = {k: load_policy(out / "models" / f"level-{k}").probs for k in om.models}
     truth = read_truth(syn.truth)
-    seen = bayes_identification(steps.merge(cells, on=[*keys, "state"]), models, truth)
+    seen = bayes_identification(steps.merge(rec.cells, on=[*keys, "state"]), models, truth)
     full = bayes_identification(steps.merge(rec.driver_keys, on=keys), models, truth)
     return {
         "scenario": sc.name,

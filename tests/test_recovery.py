@@ -119,16 +119,13 @@ def test_drivers_are_identified_near_the_information_limit(run) -> None:
     # the Bayes-optimal classifier with the true observable models on the same cells
     out = trajectories.parent
     steps = pd.read_parquet(out / "steps.parquet")
-    keys = list(rec.driver_keys.columns)
-    lv = results[(results["n_limit"] == N_LIMIT) & (results["level"] >= 0)]
-    n_models = lv.groupby([*keys, "state"], observed=True)["level"].transform("nunique")
-    cells = lv[n_models == 4][[*keys, "state"]].drop_duplicates().merge(rec.driver_keys)
+    # the cells: each identified driver's states compared for all four levels
+    assert rec.cells is not None and rec.cells.merge(rec.driver_keys).shape == rec.cells.shape
+    cells = rec.cells
     from trafficval.policy import load_policy
 
     models = {k: load_policy(out / "models" / f"level-{k}").probs for k in range(4)}
-    bayes = bayes_identification(
-        steps.merge(cells, on=[*keys, "state"]), models, read_truth(out / "truth.csv")
-    )
+    bayes = bayes_identification(steps.merge(cells), models, read_truth(out / "truth.csv"))
     assert bayes.drivers == rec.drivers
     assert rec.identified >= bayes.identified - BAYES_GAP
 

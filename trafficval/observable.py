@@ -248,12 +248,13 @@ def count_models(
             spaces=config.spaces,
             name=f"level-{k}",
             metadata={**provenance(), **metadata, "model_steps": int(sel.sum()),
-                      "generating_policy": {} if base is None else _identity(base)},
+                      "generating_policy": {} if base is None else policy_identity(base)},
         )  # fmt: skip
     return models
 
 
-def _identity(policy: Policy) -> dict[str, object]:
+def policy_identity(policy: Policy) -> dict[str, object]:
+    """What identifies a generating policy in a synthetic artefact's metadata."""
     md = policy.metadata
     keep = ("level", "seed", "config_digest", "trafficval_version", "learner_steps")
     return {k: md[k] for k in keep if k in md}

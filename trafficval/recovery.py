@@ -50,6 +50,7 @@ class Recovery:
     drivers: int  # drivers with at least min_states states compared for every level
     min_states: int = 1
     driver_keys: pd.DataFrame | None = None  # those drivers (DRIVER_KEYS columns)
+    cells: pd.DataFrame | None = None  # their states compared for every level (+ "state")
 
     def rows(self) -> list[tuple[str, str]]:
         return [
@@ -126,6 +127,7 @@ def recovery(results: pd.DataFrame, *, n_limit: int = 5, min_states: int = 1) ->
         drivers=len(acc),
         min_states=min_states,
         driver_keys=driver_keys,
+        cells=common[keys].drop_duplicates().reset_index(drop=True),
     )
 
 

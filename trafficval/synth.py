@@ -28,7 +28,7 @@ from typing import Any
 
 from trafficval.artifacts import provenance
 from trafficval.config import Config
-from trafficval.observable import mixture_sim
+from trafficval.observable import mixture_sim, policy_identity
 from trafficval.policy import Policy, PolicyError, check_one_run, find_policies, load_policy
 from trafficval.sim.export import ExportSummary, export_run
 
@@ -161,7 +161,7 @@ def synthesize(
             "envs": envs,
             "seed": seed,
             "policies": {
-                str(k): ({} if p is None else {"name": p.label, **_policy_identity(p)})
+                str(k): ({} if p is None else {"name": p.label, **policy_identity(p)})
                 for k, p in policies.items()
             },
         },
@@ -220,7 +220,7 @@ def _synthesize_window(
             "envs": envs, "seed": seed, "window_m": rec.window.window_m,
             "ring_m": rec.window.ring_m, "noise": rec.noise,
             "policies": {
-                str(k): ({} if p is None else {"name": p.label, **_policy_identity(p)})
+                str(k): ({} if p is None else {"name": p.label, **policy_identity(p)})
                 for k, p in policies.items()
             },
         },
@@ -229,12 +229,6 @@ def _synthesize_window(
     )  # fmt: skip
     write_text_atomic(meta_path, json.dumps(meta, indent=2, sort_keys=True, default=str))
     return SynthResult(path, out / TRUTH_NAME, rec.levels, summary)
-
-
-def _policy_identity(policy: Policy) -> dict[str, object]:
-    md = policy.metadata
-    keep = ("level", "seed", "config_digest", "trafficval_version", "learner_steps")
-    return {k: md[k] for k in keep if k in md}
 
 
 def ensure_policies(

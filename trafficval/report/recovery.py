@@ -81,14 +81,10 @@ def _bayes_rows(ctx: ReportContext, recs: list[Recovery]) -> pd.DataFrame | None
     steps = ctx.steps
     rows = []
     for r in recs:
-        if r.driver_keys is None:
+        if r.driver_keys is None or r.cells is None:
             continue
-        res = ctx.results[(ctx.results["n_limit"] == r.n_limit) & (ctx.results["level"] >= 0)]
-        n_models = res.groupby([*keys, "state"], observed=True)["level"].transform("nunique")
-        cells = res[n_models == res["level"].nunique()][[*keys, "state"]].drop_duplicates()
-        cells = cells.merge(r.driver_keys, on=keys)
         all_steps = bayes_identification(steps.merge(r.driver_keys, on=keys), models, truth)
-        seen = bayes_identification(steps.merge(cells, on=[*keys, "state"]), models, truth)
+        seen = bayes_identification(steps.merge(r.cells, on=[*keys, "state"]), models, truth)
         rows.append({
             "n_limit": r.n_limit,
             "drivers": r.drivers,
