@@ -318,13 +318,11 @@ def make_observable_models(trained: Path, config: Config, directory: Path) -> Pa
     return out
 
 
-def realism_rows(steps_path: Path, recording: Path) -> list[dict[str, Any]]:
+def realism_rows(data: Any, recording: Path) -> list[dict[str, Any]]:
     """:func:`trafficval.realism.realism_table` of the data's steps and the model recording."""
     from trafficval.artifacts import read_parquet
-    from trafficval.dataset import read_steps
     from trafficval.realism import realism_table
 
-    data, _ = read_steps(steps_path)
     sim, meta = read_parquet(recording)
     share = meta.get("collision_share")
     table = realism_table(data, sim, sim_collision_share=None if share is None else float(share))
@@ -333,7 +331,7 @@ def realism_rows(steps_path: Path, recording: Path) -> list[dict[str, Any]]:
 
 
 def traffic_sensitivity(
-    trained: Path, models_dir: Path, config: Config, out: Path, *, truth: Path | None
+    trained: Path, models_dir: Path, config: Config, steps: Any, *, truth: Path | None
 ) -> dict[str, Any]:
     """The observable models made in the other traffic, and what they change.
 
@@ -354,10 +352,8 @@ def traffic_sensitivity(
     small = replace(config, synth=replace(config.synth, model_envs=config.synth.sensitivity_envs))
     alt = observable_models(generating, small, seed=config.train.seed + 3, traffic=other).models
     used = {k: load_policy(models_dir / f"level-{k}", spaces=config.spaces) for k in levels}
-    from trafficval.dataset import read_steps
     from trafficval.validate import read_truth
 
-    steps, _ = read_steps(out / "steps.parquet")
     res = validate(
         steps, list(alt.values()), config.validate,
         truth=read_truth(truth) if truth is not None else None,
@@ -513,10 +509,10 @@ def run(
         validation.metadata["chosen_actions"] = chosen_summary(chosen.results)
         recording = policies / RECORDING_NAME
         if recording.is_file():
-            validation.metadata["realism"] = realism_rows(out_dir / "steps.parquet", recording)
+            validation.metadata["realism"] = realism_rows(steps, recording)
         if config.synth.sensitivity_envs > 0:
             validation.metadata["model_traffic_sensitivity"] = traffic_sensitivity(
-                trained, policies, config, out_dir, truth=summary.truth
+                trained, policies, config, steps, truth=summary.truth
             )
     write_results(validation, out_dir / "results.parquet")
     done()
