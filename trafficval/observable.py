@@ -24,7 +24,7 @@ training (one simulation per level). The report shows the sensitivity to it.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -184,8 +184,7 @@ class Agreement:
     by_action: dict[str, float]
 
     def as_dict(self) -> dict[str, Any]:
-        return {"steps": self.steps, "action": self.action, "chosen": self.chosen,
-                "state": self.state, "by_action": self.by_action}  # fmt: skip
+        return asdict(self)
 
 
 def agreement(steps: pd.DataFrame) -> Agreement:

@@ -49,8 +49,14 @@ class Recovery:
     identified: float  # share of drivers whose best-accepted level is the true one
     drivers: int  # drivers with at least min_states states compared for every level
     min_states: int = 1
-    driver_keys: pd.DataFrame | None = None  # those drivers (DRIVER_KEYS columns)
-    cells: pd.DataFrame | None = None  # their states compared for every level (+ "state")
+    cells: pd.DataFrame | None = None  # those drivers' states compared for every level
+
+    @property
+    def driver_keys(self) -> pd.DataFrame | None:
+        """The identified drivers (DRIVER_KEYS columns), one row each."""
+        if self.cells is None:
+            return None
+        return self.cells[list(DRIVER_KEYS)].drop_duplicates().reset_index(drop=True)
 
     def rows(self) -> list[tuple[str, str]]:
         return [
@@ -110,9 +116,7 @@ def recovery(results: pd.DataFrame, *, n_limit: int = 5, min_states: int = 1) ->
             pd.Series(true, name="true level"), pd.Series(best.to_numpy(), name="best level")
         ).reindex(index=levels, columns=levels, fill_value=0)
         identified = float(np.mean(best.to_numpy() == true))
-        driver_keys = acc.index.to_frame(index=False)[list(DRIVER_KEYS)]
     else:
-        driver_keys = pd.DataFrame(columns=list(DRIVER_KEYS))
         confusion = pd.DataFrame(0, index=levels, columns=levels)
         identified = float("nan")
     return Recovery(
@@ -126,7 +130,6 @@ def recovery(results: pd.DataFrame, *, n_limit: int = 5, min_states: int = 1) ->
         identified=identified,
         drivers=len(acc),
         min_states=min_states,
-        driver_keys=driver_keys,
         cells=common[keys].drop_duplicates().reset_index(drop=True),
     )
 
