@@ -439,7 +439,7 @@ def demo_block(work: Work) -> str:
     return f"""\
 {first}
 
-![true level x best-accepted level in the demo](docs/demo-recovery-confusion.png)
+![true level x best-supported level in the demo](docs/demo-recovery-confusion.png)
 
 The training curves of the {_count_words(len(work.policies("demo")))} levels in that run \
 (`trafficval train --plots`

@@ -45,8 +45,8 @@ class Recovery:
     acceptance_by_level: pd.DataFrame  # true_level -> compared, accepted share
     uniform_rejection: float  # share of the same drivers' compared states rejecting uniform
     true_rejection: float  # 1 - acceptance, for the comparison with the baseline
-    confusion: pd.DataFrame  # rows true level, columns best-accepted level (driver counts)
-    identified: float  # share of drivers whose best-accepted level is the true one
+    confusion: pd.DataFrame  # rows true level, columns best-supported level (driver counts)
+    identified: float  # share of drivers whose best-supported level is the true one
     drivers: int  # drivers with at least min_states states compared for every level
     min_states: int = 1
     cells: pd.DataFrame | None = None  # those drivers' states compared for every level

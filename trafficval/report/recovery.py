@@ -46,7 +46,7 @@ def _confusion_figure(conf: pd.DataFrame, n_limit: int) -> fg.Figure:
     ax.set_yticks(range(len(conf.index)), [f"level-{k}" for k in conf.index])
     ax.set_xlabel("best-supported level (largest Fisher sum of log p)")
     ax.set_ylabel("true (generating) level")
-    ax.set_title(f"Drivers by true and best-accepted level, n_limit = {n_limit}")
+    ax.set_title(f"Drivers by true and best-supported level, n_limit = {n_limit}")
     fig.colorbar(im, ax=ax, label="share of the true level's drivers")
     return fig
 
@@ -218,7 +218,7 @@ def recovery_section(ctx: ReportContext) -> list[Section]:
     figs = [
         FigureItem(
             f"recovery_confusion_n{main.n_limit}",
-            "True level x best-accepted level (drivers; share of the row in brackets).",
+            "True level x best-supported level (drivers; share of the row in brackets).",
             fg.to_png(_confusion_figure(main.confusion, main.n_limit), ctx.config.dpi),
         )
     ]

@@ -411,7 +411,8 @@ def realism(ctx: ReportContext) -> list[Section]:
         figs.append(_figure(ctx, "realism", "Distributions of the data and of the simulated "
                             "traffic.", _realism_figure(ctx.steps, sim)))  # fmt: skip
     return [Section("realism", "Realism: data and simulated traffic", paras,
-                    tables=[TableItem("realism", "Data and simulation side by side", table)],
+                    tables=[TableItem("realism", "Data and simulation side by side", table,
+                                      digits=3)],
                     figures=figs)]  # fmt: skip
 
 
