@@ -18,6 +18,7 @@ from trafficval.policy import uniform_policy
 from trafficval.sim.core import BatchedSim
 from trafficval.sim.drivers import PolicyDriver
 from trafficval.sim.level0 import Level0Driver
+from trafficval.spaces import Action
 
 STEP_FIELDS = (
     "states", "actions", "observed_actions", "accel_mps2", "reward", "collided", "blocked",
@@ -42,25 +43,37 @@ def pair(n_envs: int, sp: SpacesConfig, sim: SimConfig, seed: int) -> tuple[Batc
     return BatchedSim(n_envs, **kw), NumpyBatchedSim(n_envs, **kw)  # type: ignore[arg-type]
 
 
+@pytest.mark.parametrize("safe", [False, True])
 @pytest.mark.parametrize(
     ("lanes", "vehicles", "lane_position", "min_collisions"),
     [(5, 125, True, 50), (3, 40, False, 10), (2, 7, True, 0)],
 )
 def test_trajectories_identical(
-    lanes: int, vehicles: int, lane_position: bool, min_collisions: int
+    lanes: int, vehicles: int, lane_position: bool, min_collisions: int, safe: bool
 ) -> None:
+    """Both physics: the chosen accelerations as they are, and with the safety rules
+    (trafficval/sim/safety.py), whose refusals and speed caps must then occur."""
     sp = SpacesConfig(n_lanes=lanes, lane_position=lane_position)
-    sim = dataclasses.replace(SimConfig(), n_vehicles=vehicles)
+    sim = dataclasses.replace(SimConfig(), n_vehicles=vehicles, safe_following=safe)
     a, b = pair(4, sp, sim, seed=lanes)
     assert_same(a, b, "reset: ")
-    collisions = 0
+    collisions = refused = capped = 0
     for t in range(60):
+        lane0 = a.lane.copy()
         ra, rb = a.step(), b.step()
         for name in STEP_FIELDS:
             np.testing.assert_array_equal(getattr(ra, name), getattr(rb, name), err_msg=name)
         assert_same(a, b, f"step {t}: ")
         collisions += int(ra.collided.sum())
-    assert collisions >= min_collisions  # uniform drivers collide: re-placement exercised
+        target = lane0 + (ra.actions == Action.MOVE_RIGHT) - (ra.actions == Action.MOVE_LEFT)
+        on_road = (target != lane0) & (target >= 1) & (target <= lanes)
+        refused += int((on_road & ra.blocked).sum())
+        longitudinal = ra.actions < Action.MOVE_LEFT
+        capped += int((ra.observed_actions != ra.actions)[longitudinal].sum())
+    if not safe:
+        assert collisions >= min_collisions  # uniform drivers collide: re-placement exercised
+    elif vehicles > 7:
+        assert refused > 0 and capped > 0
 
 
 def test_ties_and_seam_identical() -> None:

@@ -138,10 +138,16 @@ class SimConfig:
     v_init_mean_mps: float = 16.0
     v_init_sd_mps: float = 3.0
     vehicle_length_m: float = 4.5
+    safe_following: bool = True
+    brake_mps2: float = 4.5
+    min_gap_m: float = 2.0
+    lane_change_brake_mps2: float = 2.0
 
     def __post_init__(self) -> None:
         _positive(self, "sim", "n_vehicles", "lane_width_m", "road_length_m")
         _positive(self, "sim", "step_s", "v_min_mps", "v_max_mps", "vehicle_length_m")
+        _positive(self, "sim", "brake_mps2", "lane_change_brake_mps2")
+        _nonnegative(self, "sim", "min_gap_m")
         _nonnegative(self, "sim", "v_init_sd_mps")
         if self.v_min_mps >= self.v_max_mps:
             raise ConfigError("sim: need v_min_mps < v_max_mps")
@@ -356,6 +362,67 @@ class SynthConfig:
             )
 
 
+DEFAULT_SEARCH_SPACE: tuple[str, ...] = (
+    "reward.w_distance=0.25:8:log",
+    "reward.w_effort=0.5:20:log",
+    "reward.w_speed=0.25:20:log",
+    "sim.n_vehicles=75:175:int",
+)
+"""``calibrate.params``: the reward weights that shape behaviour and the traffic density."""
+
+
+@dataclass(frozen=True)
+class CalibrateConfig:
+    """``trafficval calibrate``: a search of model settings against the data.
+
+    Each trial trains levels 1..K with settings drawn from ``params``, makes their
+    observable models and scores them on a calibration part of the drivers; the
+    held-out part is scored the same way (:mod:`trafficval.calibration`). The score is
+    the predictive log-likelihood per step of the drivers' actions under the equal
+    mixture of the levels' observable models (each smoothed toward its overall action
+    distribution with ``smoothing`` pseudo-steps) minus ``realism_weight`` times the mean
+    of the realism distances in units of their targets (``*_target``).
+
+    ``params``: entries ``"section.key=low:high"`` (``:log`` for a log-uniform, ``:int``
+    for whole numbers) or ``"section.key=a|b|c"`` (categorical); checked when loaded
+    (:func:`trafficval.calibration.space.parse_space`). ``grid_points`` >= 2 searches a
+    grid (``optuna.samplers.GridSampler``) of that many points per range instead of TPE;
+    an all-categorical space is always a grid. ``startup_trials``: the TPE sampler's
+    random trials before it models the scores.
+    """
+
+    budget: int = 100
+    holdout_fraction: float = 0.5
+    realism_weight: float = 1.0
+    smoothing: float = 1.0
+    cpus_per_trial: int = 1
+    startup_trials: int = 10
+    grid_points: int = 0
+    speed_w1_target_mps: float = 2.0
+    gap_w1_target_m: float = 5.0
+    action_tv_target: float = 0.15
+    collision_target: float = 0.001
+    params: tuple[str, ...] = DEFAULT_SEARCH_SPACE
+
+    def __post_init__(self) -> None:
+        _positive(self, "calibrate", "budget", "smoothing", "cpus_per_trial")
+        _nonnegative(self, "calibrate", "realism_weight", "startup_trials", "grid_points")
+        _positive(self, "calibrate", "speed_w1_target_mps", "gap_w1_target_m")
+        _positive(self, "calibrate", "action_tv_target", "collision_target")
+        if not 0.0 < self.holdout_fraction < 1.0:
+            raise ConfigError(
+                f"calibrate.holdout_fraction must be in (0, 1), got {self.holdout_fraction}"
+            )
+        if self.grid_points == 1:
+            raise ConfigError("calibrate.grid_points must be 0 (TPE) or >= 2, got 1")
+        if not all(math.isfinite(float(getattr(self, f.name))) for f in fields(self)
+                   if f.type in ("float", float)):  # fmt: skip
+            raise ConfigError("calibrate: every number must be finite")
+        from trafficval.calibration.space import parse_space  # light: only this module
+
+        parse_space(self.params)  # raises ConfigError naming the bad entry
+
+
 @dataclass(frozen=True)
 class ReportConfig:
     """How reports are drawn."""
@@ -385,6 +452,7 @@ class Config:
     validate: ValidateConfig = field(default_factory=ValidateConfig)
     synth: SynthConfig = field(default_factory=SynthConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
+    calibrate: CalibrateConfig = field(default_factory=CalibrateConfig)
 
     def __post_init__(self) -> None:
         self.sim.check_fits(self.spaces.n_lanes)

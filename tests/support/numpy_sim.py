@@ -29,6 +29,7 @@ from trafficval.sim.motion import (
     sample_acceleration,
 )
 from trafficval.sim.reward import reward_terms
+from trafficval.sim.safety import safe_motion
 from trafficval.sim.scene import Observation
 from trafficval.spaces import Action, classify_action, observe
 
@@ -56,6 +57,8 @@ class NumpyBatchedSim(BatchedSim):
         target = lane0 + (act == Action.MOVE_RIGHT) - (act == Action.MOVE_LEFT)
         blocked = (target < 1) | (target > nl)
         lane1 = np.where(blocked, lane0, target)
+        if cfg.safe_following:
+            accel, lane1, blocked = safe_motion(y0, v0, lane0, lane1, accel, blocked, cfg)
         disp, v1 = advance(v0, accel, dt, cfg.v_min_mps, cfg.v_max_mps)
         clamped = (v0 + accel * dt > cfg.v_max_mps) | (v0 + accel * dt < cfg.v_min_mps)
         y1 = y0 + disp

@@ -7,7 +7,8 @@ independent), each environment done by the one-ring functions of the modules tha
 define each part, beside their readable definitions:
 
 1. actions: :func:`impose` (the caller's), :func:`trafficval.sim.drivers.choose_env`;
-2. motion: :func:`trafficval.sim.motion.motion_env`;
+2. motion: :func:`trafficval.sim.motion.motion_env`, then what keeps vehicles apart
+   (:func:`trafficval.sim.safety.safety_env`, with ``sim.safe_following``);
 3. collisions: :func:`trafficval.sim.motion.collide_env`, the mean end speed, and the
    re-placement of colliders :func:`trafficval.sim.motion.replace_env`;
 4. the scene of the new state: :func:`trafficval.sim.scene.scene_env`;
@@ -38,6 +39,7 @@ from trafficval.sim.layout import (
 )
 from trafficval.sim.motion import collide_env, motion_env, replace_env
 from trafficval.sim.reward import reward_env
+from trafficval.sim.safety import safety_env
 from trafficval.sim.scene import Observation, scene_env
 from trafficval.spaces import Action, Quantiser
 
@@ -146,6 +148,8 @@ def step_ring(
     motion_env(b, gn, gu, start, p, qt, out)
     rows1 = np.empty(N, np.int64)
     starts1 = np.empty(n_lanes + 3, np.int64)
+    if p.safe_following:
+        safety_env(b, start, p, qt, out, rows1, starts1, sim.order[b])
     n_col = collide_env(
         b, out.y_end_m, out.disp_m, out.lane_end, n_lanes, ring_m, length_m, out.collided,
         sim.order[b], rows1, starts1,

@@ -58,6 +58,10 @@ class StepParams(NamedTuple):
     w_distance: float
     w_effort: float
     effort: FloatArray
+    safe_following: bool
+    brake_mps2: float
+    min_gap_m: float
+    lane_change_brake_mps2: float
 
 
 def step_parameters(sim: SimConfig, spaces: SpacesConfig, reward: RewardConfig) -> StepParams:
@@ -72,6 +76,9 @@ def step_parameters(sim: SimConfig, spaces: SpacesConfig, reward: RewardConfig) 
         resolution_m=POSITION_RESOLUTION_M, w_collision=float(reward.w_collision),
         w_speed=float(reward.w_speed), w_distance=float(reward.w_distance),
         w_effort=float(reward.w_effort), effort=EFFORT,
+        safe_following=bool(sim.safe_following), brake_mps2=float(sim.brake_mps2),
+        min_gap_m=float(sim.min_gap_m),
+        lane_change_brake_mps2=float(sim.lane_change_brake_mps2),
     )  # fmt: skip
 
 
