@@ -267,7 +267,7 @@ def open_study(out: Path, identity: Mapping[str, Any], sampler: Any) -> Any:
         return study
     stored = study.user_attrs
     what = {"space_digest": "search space (calibrate.params or calibrate.grid_points)",
-            "data": "data files", "seed": "seed",
+            "data": "set of data files", "seed": "seed",
             "settings_digest": "settings (other than calibrate.budget and cpus_per_trial)",
             }  # fmt: skip
     for k in IDENTITY_KEYS:
@@ -279,7 +279,7 @@ def open_study(out: Path, identity: Mapping[str, Any], sampler: Any) -> Any:
             elif k == "seed":
                 extra = f": the study's is {stored.get(k)}, this is {identity[k]}"
             raise CalibrationError(
-                f"{db}: this calibration has another {what[k]} than the study it would resume"
+                f"{db}: the study there was made with another {what[k]} than this calibration"
                 f"{extra}; use another --out folder, or the study's settings"
             )
     return study

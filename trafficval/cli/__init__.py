@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "validate": ("trafficval.cli.validate", "KS-test drivers' actions against policies"),
     "report": ("trafficval.cli.report", "results table -> figures, HTML and tables"),
     "run": ("trafficval.cli.run", "ingest -> train -> validate -> report in one go"),
+    "calibrate": ("trafficval.cli.calibrate", "search reward/traffic settings against the data"),
     "synth": ("trafficval.cli.synth", "synthetic NGSIM data from known level-k drivers"),
     "download": ("trafficval.cli.download", "fetch the official NGSIM US-101 data"),
     "config": ("trafficval.cli.config", "show the effective settings and their origin"),
