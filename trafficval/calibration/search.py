@@ -327,7 +327,7 @@ def _mark_interrupted(study: Any, numbers: Sequence[int] | None, error: str) -> 
             continue
         study._storage.set_trial_user_attr(t._trial_id, "status", INTERRUPTED)
         study._storage.set_trial_user_attr(t._trial_id, "error", error)
-        study.tell(t.number, state=optuna.trial.TrialState.FAIL)
+        _tell_study(study, t.number, state=optuna.trial.TrialState.FAIL)
         study.enqueue_trial(dict(t.params), skip_if_exists=False)
         n += 1
     return n
@@ -519,6 +519,20 @@ def _result_of(ray: Any, ref: Any, number: int, t_sub: float, started_at: str) -
                 "finished": _now(), "worker": "", "node": ""}  # fmt: skip
 
 
+def _tell_study(study: Any, trial: Any, value: float | None = None, **kwargs: Any) -> None:
+    """``study.tell``, tolerating the grid sampler's ``study.stop()`` at the grid's end.
+
+    ``GridSampler.after_trial`` calls ``study.stop()`` when no grid point is left, which
+    raises outside ``study.optimize`` (ask/tell); the trial is stored before that (Optuna
+    stores it in a ``finally``), and this search stops by its own count anyway.
+    """
+    try:
+        study.tell(trial, value, **kwargs)
+    except RuntimeError as exc:
+        if "Study.stop" not in str(exc):
+            raise
+
+
 def _tell(study: Any, trial: Any, rec: dict[str, Any]) -> None:
     import optuna
 
@@ -529,9 +543,9 @@ def _tell(study: Any, trial: Any, rec: dict[str, Any]) -> None:
         if k in TRIAL_COLUMNS and k != "number":
             trial.set_user_attr(k, _plain(v))
     if rec["status"] == COMPLETE:
-        study.tell(trial, float(value))  # type: ignore[arg-type]
+        _tell_study(study, trial, float(value))  # type: ignore[arg-type]
     else:
-        study.tell(trial, state=optuna.trial.TrialState.FAIL)
+        _tell_study(study, trial, state=optuna.trial.TrialState.FAIL)
 
 
 def _plain(v: Any) -> Any:
