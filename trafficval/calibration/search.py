@@ -78,7 +78,8 @@ COMPONENTS = ("log_likelihood", "realism_penalty", "speed_w1", "gap_w1", "action
 TRIAL_COLUMNS: tuple[str, ...] = (
     "number", "status", "calib_score", "heldout_score",
     *(f"calib_{c}" for c in COMPONENTS), *(f"heldout_{c}" for c in COMPONENTS),
-    "error", "wall_s", "train_s", "models_s", "score_s", "worker", "node", "started", "finished",
+    "error", "wall_s", "cpu_s", "train_s", "models_s", "score_s", "worker", "node", "started",
+    "finished",
 )  # fmt: skip
 """The columns of ``trials.parquet`` before the parameters (named ``section.key``)."""
 
@@ -131,7 +132,7 @@ def run_trial(task: TrialTask, splits: tuple[pd.DataFrame, pd.DataFrame] | None)
     Never raises for a problem of the trial itself: a failure is returned as a record
     with ``status = "failed"`` and the error, so that the search records it.
     """
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     rec: dict[str, Any] = {
         "number": task.number, "started": _now(), "status": FAILED,
         "worker": f"{socket.gethostname()}/{os.getpid()}", "node": _node_id(),
@@ -167,6 +168,7 @@ def run_trial(task: TrialTask, splits: tuple[pd.DataFrame, pd.DataFrame] | None)
     except Exception as exc:  # the trial's own failure: recorded, never raised
         rec["error"] = f"{type(exc).__name__}: {exc}".strip()
     rec["wall_s"] = time.perf_counter() - t_start
+    rec["cpu_s"] = time.process_time() - cpu_start  # all threads: wall_s / cpu_s shows contention
     rec["finished"] = _now()
     return rec
 
