@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -416,6 +417,26 @@ def test_reward_terms_by_construction() -> None:
         t.total, 1000 * t.collision + t.speed + 4 * t.distance + 10 * t.effort
     )
     assert EFFORT.tolist() == [0, -0.25, -0.25, -0.5, -0.5, -1, -1]
+
+
+def test_reward_speed_term_against_a_desired_speed() -> None:
+    """desired_speed_mps > 0 replaces the traffic's mean as the reference of S: a jam in
+    which everyone crawls alike costs every driver, which the relative term never makes."""
+    cfg = dataclasses.replace(RewardConfig(), desired_speed_mps=20.0)
+    v = np.array([[5.0, 5.0, 20.0, 24.0]])
+    t = reward_terms(collided=np.zeros((1, 4), bool), v_mps=v, v_mean_mps=np.array([[5.0]]),
+                     front_distance=np.full((1, 4), Distance.NOMINAL),
+                     actions=np.zeros((1, 4), np.int64), config=cfg)  # fmt: skip
+    np.testing.assert_allclose(t.speed, [[-0.75, -0.75, 0.0, -0.2]])
+    relative = reward_terms(collided=np.zeros((1, 4), bool), v_mps=v,
+                            v_mean_mps=np.array([[5.0]]),
+                            front_distance=np.full((1, 4), Distance.NOMINAL),
+                            actions=np.zeros((1, 4), np.int64), config=RewardConfig())  # fmt: skip
+    np.testing.assert_allclose(relative.speed, [[0.0, 0.0, -3.0, -3.8]])
+    sim = BatchedSim(2, seed=9, drivers=[PolicyDriver(uniform_policy(SP))], reward=cfg)
+    for _ in range(3):
+        res = sim.step()
+        np.testing.assert_allclose(res.terms.speed, -np.abs(res.v_end_mps - 20.0) / 20.0)
 
 
 def test_step_reward_uses_the_state_after_the_step_and_the_env_mean_speed() -> None:

@@ -120,9 +120,11 @@ class RewardConfig:
     w_speed: float = 1.0
     w_distance: float = 4.0
     w_effort: float = 10.0
+    desired_speed_mps: float = 0.0  # 0: S against the traffic's mean speed (the paper's)
 
     def __post_init__(self) -> None:
-        _nonnegative(self, "reward", "w_collision", "w_speed", "w_distance", "w_effort")
+        _nonnegative(self, "reward", "w_collision", "w_speed", "w_distance", "w_effort",
+                     "desired_speed_mps")  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -57,6 +57,7 @@ class StepParams(NamedTuple):
     w_speed: float
     w_distance: float
     w_effort: float
+    desired_speed_mps: float  # 0: the ring's mean speed is the reference of S
     effort: FloatArray
     safe_following: bool
     brake_mps2: float
@@ -75,7 +76,8 @@ def step_parameters(sim: SimConfig, spaces: SpacesConfig, reward: RewardConfig) 
         hard_base_mps2=float(spaces.hard_base_mps2), hard_sd_mps2=float(spaces.hard_sd_mps2),
         resolution_m=POSITION_RESOLUTION_M, w_collision=float(reward.w_collision),
         w_speed=float(reward.w_speed), w_distance=float(reward.w_distance),
-        w_effort=float(reward.w_effort), effort=EFFORT,
+        w_effort=float(reward.w_effort), desired_speed_mps=float(reward.desired_speed_mps),
+        effort=EFFORT,
         safe_following=bool(sim.safe_following), brake_mps2=float(sim.brake_mps2),
         min_gap_m=float(sim.min_gap_m),
         lane_change_brake_mps2=float(sim.lane_change_brake_mps2),

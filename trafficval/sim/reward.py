@@ -1,9 +1,12 @@
 """The reward of DESIGN.md: r = w_c C + w_s S + w_d D + w_e E.
 
 * C in {-1, 0}: the vehicle was in a collision during the step;
-* S = -|v - v_bar| / v_bar: the speed at the end of the step against the mean
-  traffic speed v_bar of its environment at that instant (a driver is rewarded
-  for flowing with the traffic, not for speed itself);
+* S = -|v - v_ref| / v_ref: the speed at the end of the step against a reference:
+  the mean traffic speed v_bar of its environment at that instant (the paper's: a
+  driver is rewarded for flowing with the traffic, not for speed itself), or, with
+  ``desired_speed_mps`` > 0, that desired speed (a driver wants to make progress:
+  a jam at the speed floor is then costly for every driver in it, which the
+  traffic-relative term, zero when everyone crawls alike, never makes it);
 * D in {-1, 0, 1}: the front distance class after the step (close, nominal,
   far), i.e. the front slot of the state the transition leads to;
 * E: the effort of the *chosen* action: 0 maintain, -0.25 (de)accelerate,
@@ -99,7 +102,8 @@ def reward_terms(
     v_mps : array of float
         Speed at the end of the step.
     v_mean_mps : array of float
-        Mean traffic speed, broadcastable to ``v_mps`` (e.g. shape ``(B, 1)``).
+        Mean traffic speed, broadcastable to ``v_mps`` (e.g. shape ``(B, 1)``); the
+        reference of S unless ``config.desired_speed_mps`` > 0.
     front_distance : array of int
         Front distance class of the state after the step.
     actions : array of int
@@ -108,7 +112,8 @@ def reward_terms(
         The weights.
     """
     c = np.where(np.asarray(collided, dtype=bool), -1.0, 0.0)
-    s = speed_term(v_mps, v_mean_mps)
+    ref = config.desired_speed_mps if config.desired_speed_mps > 0 else v_mean_mps
+    s = speed_term(v_mps, ref)
     d = distance_term(front_distance)
     e = effort_term(actions)
     total = (
@@ -127,14 +132,16 @@ def reward_env(b: int, vbar: float, p: Any, scene: Any, out: Any) -> None:
 
     D is taken from the front slot of the state the step leads to (``scene``, the
     :class:`~trafficval.sim.scene.Observation` after the step), S from the speed at the
-    end of the motion against the ring's mean ``vbar``; ``p`` holds the weights and the
-    effort table (:class:`~trafficval.sim.layout.StepParams`).
+    end of the motion against the ring's mean ``vbar`` (or ``p.desired_speed_mps`` when it
+    is > 0); ``p`` holds the weights and the effort table
+    (:class:`~trafficval.sim.layout.StepParams`).
     """
     N = out.total.shape[1]
     wc, ws, wd, we = p.w_collision, p.w_speed, p.w_distance, p.w_effort
+    ref = p.desired_speed_mps if p.desired_speed_mps > 0 else vbar
     for i in range(N):
         c = -1.0 if out.collided[b, i] else 0.0
-        s = -abs(out.v_end_mps[b, i] - vbar) / vbar
+        s = -abs(out.v_end_mps[b, i] - ref) / ref
         d = float(scene.distance[b, i, _FRONT] - _NOMINAL)
         e = p.effort[out.actions[b, i]]
         out.collision[b, i] = c
