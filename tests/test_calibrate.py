@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
@@ -202,15 +204,28 @@ def _free_port() -> int:
 def test_calibrate_joins_a_ray_cluster_by_address(
     tmp_path: Path, shared_cache: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    """``ray start --head --num-cpus 2`` in a subprocess, then ``--address 127.0.0.1:P``.
+
+    The cluster runs in the foreground (``--block``) in a process group of its own, and
+    is stopped by signalling that group: ``ray stop`` would stop every Ray of the machine.
+    """
     if ray.is_initialized():  # this process's local Ray of the fast tests
         ray.shutdown()
     exe = shutil.which("ray") or str(Path(sys.executable).with_name("ray"))
     port = _free_port()
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
-    subprocess.run([exe, "start", "--head", "--num-cpus", "2", "--port", str(port),
-                    "--include-dashboard=false", "--disable-usage-stats"],
-                   check=True, capture_output=True, env=env, timeout=180)  # fmt: skip
+    log = (tmp_path / "ray-start.log").open("w")
+    head = subprocess.Popen(
+        [exe, "start", "--head", "--block", "--num-cpus", "2", "--port", str(port),
+         "--include-dashboard=false", "--disable-usage-stats"],
+        stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+    )  # fmt: skip
     try:
+        deadline = time.monotonic() + 120
+        while "Ray runtime started" not in (tmp_path / "ray-start.log").read_text():
+            assert head.poll() is None, (tmp_path / "ray-start.log").read_text()
+            assert time.monotonic() < deadline, "ray start did not come up in 120 s"
+            time.sleep(0.5)
         out = tmp_path / "calib"
         code = main(["calibrate", "--data", str(SCENES), "--out", str(out), "--budget", "2",
                      "--address", f"127.0.0.1:{port}", *sets()])  # fmt: skip
@@ -220,7 +235,13 @@ def test_calibrate_joins_a_ray_cluster_by_address(
         table = pd.read_parquet(out / "trials.parquet")
         assert set(table["status"]) == {COMPLETE} and table["node"].str.len().gt(0).all()
     finally:
-        subprocess.run([exe, "stop", "--force"], capture_output=True, env=env, timeout=180)
+        os.killpg(head.pid, signal.SIGTERM)
+        try:
+            head.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)
+            head.wait(timeout=30)
+        log.close()
 
 
 TRUE_VEHICLES = 150
