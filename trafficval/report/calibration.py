@@ -146,8 +146,8 @@ def _best_table(best: Mapping[str, Any]) -> pd.DataFrame:
 
 
 def _trials_table(table: pd.DataFrame, names: Sequence[str]) -> pd.DataFrame:
-    cols = ["number", "status", *names, "calib_score", "heldout_score", "wall_s", "train_s",
-            "models_s", "score_s", "worker", "error"]  # fmt: skip
+    cols = ["number", "status", *names, "calib_score", "heldout_score", "wall_s", "cpu_s",
+            "train_s", "models_s", "score_s", "worker", "error"]  # fmt: skip
     df = table[[c for c in cols if c in table.columns]].copy()
     df["error"] = df["error"].fillna("").astype(str).str.slice(0, 120)
     for c in ("status", "worker", "error"):
