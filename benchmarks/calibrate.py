@@ -65,7 +65,7 @@ def _table(df: pd.DataFrame, digits: int = 2) -> None:
 def _with_ray(cpus: int, func: Any) -> Any:
     import ray
 
-    ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False,
+    ray.init(address="local", num_cpus=cpus, include_dashboard=False, log_to_driver=False,
              configure_logging=False)  # fmt: skip
     try:
         return func()

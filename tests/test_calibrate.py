@@ -16,6 +16,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from dataclasses import replace
@@ -73,7 +74,7 @@ def shared_cache(cache: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 def local_ray() -> Iterator[None]:
     """A local Ray with 2 CPUs for the module; the searches use it (and leave it running)."""
     if not ray.is_initialized():
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
                  configure_logging=False)  # fmt: skip
     yield
     ray.shutdown()
@@ -215,9 +216,12 @@ def test_calibrate_joins_a_ray_cluster_by_address(
     port = _free_port()
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
     log = (tmp_path / "ray-start.log").open("w")
+    # a temp dir of its own (short: Ray's socket paths must stay < 108 bytes), so the
+    # cluster's address file is not left in /tmp/ray for the next ray.init() to join
+    temp = tempfile.mkdtemp(prefix="tvray-", dir="/tmp")
     head = subprocess.Popen(
         [exe, "start", "--head", "--block", "--num-cpus", "2", "--port", str(port),
-         "--include-dashboard=false", "--disable-usage-stats"],
+         "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp}"],
         stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True,
     )  # fmt: skip
     try:
@@ -242,6 +246,7 @@ def test_calibrate_joins_a_ray_cluster_by_address(
             os.killpg(head.pid, signal.SIGKILL)
             head.wait(timeout=30)
         log.close()
+        shutil.rmtree(temp, ignore_errors=True)
 
 
 TRUE_VEHICLES = 150

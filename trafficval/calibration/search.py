@@ -345,7 +345,7 @@ def _init_ray(workers: int | None, address: str | None) -> tuple[Any, bool]:
     if address is not None:
         ray.init(address=address, **kwargs)
     else:
-        ray.init(num_cpus=workers, **kwargs)
+        ray.init(address="local", num_cpus=workers, **kwargs)  # never a cluster found by chance
     return ray, True
 
 
