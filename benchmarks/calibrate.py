@@ -11,8 +11,9 @@ on the real US-101 scenes bundled with the tests, with a small but complete tria
 (:data:`SMALL`: levels 1-3 trained for 60 episodes of 200 steps on 6 rings of 125
 vehicles, observable models from 5 simulated minutes on 2 rings), once on a local Ray
 of 1 CPU and once of 2 CPUs (``calibrate.cpus_per_trial = 1``: one trial per CPU, numba
-one thread per trial). Ray is started before the clock starts and the scenes are
-ingested once before (the cache); the measured wall time is the whole ``search`` call
+one thread per trial). Ray is started, each of its workers runs one tiny untimed trial (numba's
+kernels loaded or compiled) and the scenes are ingested once (the cache) before the
+clock starts; the measured wall time is the whole ``search`` call
 (study, trials, trials.parquet after each, report). Prints trials/hour for each, their
 ratio (target >= 1.6 for 2 workers) and the mean per-trial breakdown: ``train_s``
 (levels 1..K), ``models_s`` (the observable models: simulate, record, measure, ingest),
@@ -62,12 +63,41 @@ def _table(df: pd.DataFrame, digits: int = 2) -> None:
         print("| " + " | ".join(cells) + " |")
 
 
-def _with_ray(cpus: int, func: Any) -> Any:
+def _warm(cpus: int, tmp: Path) -> float:
+    """One tiny trial per CPU, untimed: each Ray worker loads (or compiles) numba's kernels
+    before the clock starts, so a source edit that invalidates numba's cache (another
+    engineer's, say) is not charged to one of the worker counts."""
+    import ray
+
+    from trafficval.calibration.search import TrialTask, run_trial
+
+    config = load_config(overrides=[
+        "train.episodes=1", "train.steps_per_episode=20", "train.n_envs=1",
+        "synth.model_envs=1", "synth.model_minutes=1"])[0].to_dict()  # fmt: skip
+    import numpy as np
+
+    from trafficval.calibration.score import split_drivers
+    from trafficval.dataset import build_steps
+
+    steps = build_steps([SCENES], load_config()[0])[0]
+    split = split_drivers(steps, 0.5, np.random.default_rng(0))
+    splits = (split.steps_of(steps, "calibration"), split.steps_of(steps, "heldout"))
+    remote = ray.remote(num_cpus=1)(run_trial)
+    t0 = time.perf_counter()
+    tasks = [TrialTask(number=i, params={}, config=config, cpus=1,
+                       trial_dir=str(tmp / f"warm-{cpus}-{i}")) for i in range(cpus)]  # fmt: skip
+    for rec in ray.get([remote.remote(t, splits) for t in tasks]):
+        assert rec["status"] == "complete", rec
+    return time.perf_counter() - t0
+
+
+def _with_ray(cpus: int, func: Any, tmp: Path) -> Any:
     import ray
 
     ray.init(address="local", num_cpus=cpus, include_dashboard=False, log_to_driver=False,
              configure_logging=False)  # fmt: skip
     try:
+        print(f"  {cpus} worker(s): warm-up {_warm(cpus, tmp):.1f} s (untimed)", flush=True)
         return func()
     finally:
         ray.shutdown()
@@ -90,7 +120,7 @@ def throughput(config: Config, budget: int, workers: list[int], tmp: Path) -> No
                              f"{rec.get('wall_s', 0):.1f} s", flush=True))  # fmt: skip
             return res, time.perf_counter() - t0
 
-        res, wall = _with_ray(w, run)
+        res, wall = _with_ray(w, run, tmp)
         t = res.trials
         rows.append({"workers": w, "trials": len(t), "complete": res.complete,
                      "wall s": wall, "trials/hour": 3600.0 * len(t) / wall})  # fmt: skip
@@ -134,7 +164,7 @@ def recovery(config_sets: list[str], seeds: int, tmp: Path) -> None:
                           budget=5, workers=2, seed=k)  # fmt: skip
 
         t0 = time.perf_counter()
-        res = _with_ray(2, run)
+        res = _with_ray(2, run, tmp)
         search_s = time.perf_counter() - t0
         t = res.trials.sort_values("sim.n_vehicles")
         best = res.best["params"]["sim.n_vehicles"] if res.best else None
