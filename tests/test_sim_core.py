@@ -30,8 +30,10 @@ CFG = SimConfig()
 VMIN, VMAX, L = CFG.v_min_mps, CFG.v_max_mps, CFG.road_length_m
 
 
-def small_sim(n: int = 5, n_envs: int = 1, **kw: object) -> BatchedSim:
-    return BatchedSim(n_envs, sim=SimConfig(n_vehicles=n), seed=0, **kw)  # type: ignore[arg-type]
+def small_sim(n: int = 5, n_envs: int = 1, *, literal: bool = False, **kw: object) -> BatchedSim:
+    """A ring of ``n`` vehicles; ``literal``: without the safety rules (the paper's physics)."""
+    sim = SimConfig(n_vehicles=n, safe_following=not literal)
+    return BatchedSim(n_envs, sim=sim, seed=0, **kw)  # type: ignore[arg-type]
 
 
 def full(sim: BatchedSim, action: int) -> np.ndarray:
@@ -149,7 +151,8 @@ def test_pass_through_within_the_step_is_a_collision_even_across_the_seam() -> N
 
 
 def test_lane_change_into_a_vehicle_collides_and_neighbours_do_not() -> None:
-    sim = small_sim(n=4)
+    """The collision test itself: the literal physics (no safety rule refuses the move)."""
+    sim = small_sim(n=4, literal=True)
     sim.set_state(y=[100.0, 101.0, 300.0, 330.0], v=15.0, lane=[2, 3, 2, 3])
     res = sim.step(np.array([[Action.MOVE_RIGHT, 0, Action.MOVE_RIGHT, 0]]))
     np.testing.assert_array_equal(res.collided, [[True, True, False, False]])
@@ -189,7 +192,7 @@ def test_collision_test_matches_brute_force_on_dense_random_scenes() -> None:
 
 
 def test_colliders_are_replaced_without_overlap_at_the_mean_speed() -> None:
-    sim = small_sim(n=40)
+    sim = small_sim(n=40, literal=True)  # uniform actions collide only without the safety rules
     rng = np.random.default_rng(3)
     for _ in range(20):
         res = sim.step(rng.integers(0, 7, (1, 40)))
@@ -209,7 +212,8 @@ def test_colliders_are_replaced_without_overlap_at_the_mean_speed() -> None:
 def test_initial_placement_is_balanced_without_overlaps() -> None:
     sim = BatchedSim(4, seed=11)
     counts = np.stack([np.bincount(sim.lane[b], minlength=6)[1:] for b in range(4)])
-    assert counts.min() == counts.max() == 25
+    n = SimConfig().n_vehicles
+    assert counts.max() - counts.min() <= 1 and (counts.sum(axis=1) == n).all()
     for b, ln in itertools.product(range(4), range(1, 6)):
         ys = np.sort(sim.y[b][sim.lane[b] == ln])
         assert np.diff(np.append(ys, ys[0] + L)).min() >= 2 * CFG.vehicle_length_m - 1e-9
@@ -300,7 +304,7 @@ def test_compiled_draws_continue_the_same_streams() -> None:
 def test_sorted_rows_give_the_shared_neighbour_search_results() -> None:
     """The core feeds find_neighbours pre-sorted rows: same scene as unsorted input."""
     rng = np.random.default_rng(5)
-    sim = BatchedSim(4, seed=2)
+    sim = BatchedSim(4, seed=2, sim=SimConfig(n_vehicles=125))
     y, v, ln = (
         rng.uniform(0, L, (4, 125)),
         rng.uniform(VMIN, VMAX, (4, 125)),
@@ -398,7 +402,7 @@ def test_level0_policy_is_a_valid_policy_file(tmp_path) -> None:  # type: ignore
 
 # ---------------------------------------------------------------- reward
 def test_reward_terms_by_construction() -> None:
-    cfg = RewardConfig()
+    cfg = RewardConfig(w_speed=1.0, w_distance=4.0, desired_speed_mps=0.0)  # the paper's
     t = reward_terms(
         collided=np.array([True, False, False, False]),
         v_mps=np.array([10.0, 20.0, 15.0, 15.0]),
@@ -431,7 +435,8 @@ def test_reward_speed_term_against_a_desired_speed() -> None:
     relative = reward_terms(collided=np.zeros((1, 4), bool), v_mps=v,
                             v_mean_mps=np.array([[5.0]]),
                             front_distance=np.full((1, 4), Distance.NOMINAL),
-                            actions=np.zeros((1, 4), np.int64), config=RewardConfig())  # fmt: skip
+                            actions=np.zeros((1, 4), np.int64),
+                            config=dataclasses.replace(cfg, desired_speed_mps=0.0))  # fmt: skip
     np.testing.assert_allclose(relative.speed, [[0.0, 0.0, -3.0, -3.8]])
     sim = BatchedSim(2, seed=9, drivers=[PolicyDriver(uniform_policy(SP))], reward=cfg)
     for _ in range(3):
@@ -440,7 +445,8 @@ def test_reward_speed_term_against_a_desired_speed() -> None:
 
 
 def test_step_reward_uses_the_state_after_the_step_and_the_env_mean_speed() -> None:
-    sim = BatchedSim(2, seed=9, drivers=[PolicyDriver(uniform_policy(SP))])
+    relative = dataclasses.replace(RewardConfig(), desired_speed_mps=0.0)  # the paper's S
+    sim = BatchedSim(2, seed=9, drivers=[PolicyDriver(uniform_policy(SP))], reward=relative)
     for _ in range(3):
         res = sim.step()
         vbar = res.v_end_mps.mean(axis=1, keepdims=True)
@@ -490,7 +496,7 @@ def test_colliders_go_to_the_middle_of_the_largest_gap_of_their_lane() -> None:
 
 def test_spread_columns_covers_every_lane() -> None:
     """Training's learners (columns 0..7) start on every lane, far apart within one."""
-    config = load_config()[0]  # 125 vehicles on 5 lanes, 8 learners
+    config = load_config()[0]  # the default ring: 5 lanes, 8 learners
     sim = BatchedSim.from_config(config, 4, seed=3)
     before = sorted(zip(sim.y[0], sim.lane[0], strict=True))
     sim.spread_columns(8)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import trafficval.sim  # registers the environment
-from trafficval.config import SimConfig, SpacesConfig
+from trafficval.config import RewardConfig, SimConfig, SpacesConfig
 from trafficval.policy import uniform_policy
 from trafficval.sim import ENV_ID, register_env
 from trafficval.sim.core import BatchedSim
@@ -46,7 +46,7 @@ def test_passes_the_gymnasium_env_checker(env) -> None:  # type: ignore[no-untyp
 def test_stepping_the_env_gives_the_core_trajectories(env) -> None:  # type: ignore[no-untyped-def]
     raw = env.unwrapped
     obs, info = env.reset(seed=17)
-    core = BatchedSim(1, assignment=assign(1, 125, external=[0]), seed=17)
+    core = BatchedSim(1, assignment=assign(1, SimConfig().n_vehicles, external=[0]), seed=17)
     assert obs == core.observation.states[0, 0] and info["state"] == obs
     rng = np.random.default_rng(0)
     for _ in range(25):
@@ -69,7 +69,7 @@ def test_highway_env_vehicles_follow_the_core(env) -> None:  # type: ignore[no-u
         env.step(0)
     lanes = raw.road.network.graph["ring-a"]["ring-b"]
     assert len(lanes) == 5 and lanes[0].width == pytest.approx(3.7)
-    assert len(raw.road.vehicles) == 125 and raw.vehicle is raw.road.vehicles[0]
+    assert len(raw.road.vehicles) == SimConfig().n_vehicles and raw.vehicle is raw.road.vehicles[0]
     for i, veh in enumerate(raw.road.vehicles):
         assert veh.lane_index[2] == raw.core.lane[0, i] - 1
         assert veh.position[0] == pytest.approx(raw.core.y[0, i])
@@ -87,7 +87,8 @@ def test_render_draws_the_scene(env) -> None:  # type: ignore[no-untyped-def]
 def test_info_reward_terms_and_truncation() -> None:
     e = gym.make(ENV_ID, config={"duration": 3, "sim": SimConfig(n_vehicles=40)})
     e.reset(seed=2)
-    w = (1000.0, 1.0, 4.0, 10.0)
+    rc = RewardConfig()
+    w = (rc.w_collision, rc.w_speed, rc.w_distance, rc.w_effort)
     for k in range(3):
         _, r, term, trunc, info = e.step(5)
         t = info["rewards"]

@@ -28,6 +28,10 @@ from trafficval.spaces import Action, StateSpace
 from trafficval.steps import decision_steps
 
 SP = SpacesConfig()
+# The literal physics (no safety rules): uniform actions collide, so the export's handling
+# of colliders is exercised.
+RING = SimConfig(n_vehicles=125, safe_following=False)
+N_VEHICLES = RING.n_vehicles
 # Only the spaces and ingest sections are used here. The round trip proves that the ingest
 # recovers the simulator's exact states and actions from a noise-free whole-ring export, so
 # it reads the file's own speeds (kinematics "raw": a Savitzky-Golay fit of the positions
@@ -47,8 +51,8 @@ def soft_level0(eps: float, level: int) -> Policy:
 
 def mixed_sim(n_envs: int = 2, seed: int = 5) -> BatchedSim:
     drivers = [Level0Driver(SP), PolicyDriver(soft_level0(0.3, 1))]
-    asg = mixture_assignment(n_envs, 125, [0.6, 0.4], np.random.default_rng(seed))
-    return BatchedSim(n_envs, drivers=drivers, assignment=asg, seed=seed)
+    asg = mixture_assignment(n_envs, N_VEHICLES, [0.6, 0.4], np.random.default_rng(seed))
+    return BatchedSim(n_envs, drivers=drivers, assignment=asg, seed=seed, sim=RING)
 
 
 def round_trip(
@@ -85,12 +89,12 @@ def test_round_trip_recovers_every_state_and_action(tmp_path: Path, collider_ids
     assert stats.excluded[lost_as] == summary.collisions
     assert stats.excluded[other] == 0
     got = merged[merged["_merge"] == "both"]
-    assert len(got) == 2 * 125 * 40 - summary.collisions
+    assert len(got) == 2 * N_VEHICLES * 40 - summary.collisions
     np.testing.assert_array_equal(got["state"], got["state_ingest"])
     np.testing.assert_array_equal(got["observed_action"], got["action_ingest"])
     assert (got["action_ingest"] >= Action.MOVE_LEFT).sum() > 50  # lane changes were exported
     drivers = merged["vehicle_id"].nunique()
-    assert drivers == 250 if collider_ids == "keep" else drivers > 250
+    assert drivers == 2 * N_VEHICLES if collider_ids == "keep" else drivers > 2 * N_VEHICLES
 
 
 def test_chosen_and_recovered_actions_differ_only_by_documented_effects(tmp_path: Path) -> None:
@@ -190,7 +194,7 @@ def test_truth_and_metadata_are_written_and_atomic(tmp_path: Path) -> None:
     assert summary.truth_path is not None
     truth = pd.read_csv(summary.truth_path)
     assert set(truth["level"]) == {0, 1} and truth["vehicle_id"].is_unique
-    first = truth.set_index("vehicle").loc[range(125)]
+    first = truth.set_index("vehicle").loc[range(N_VEHICLES)]
     np.testing.assert_array_equal(first.groupby(level=0)["level"].first(), sim.levels[0])
     meta = Path(summary.meta_path).read_text()
     assert '"kind": "sim-ngsim-export"' in meta and '"ghost_id_base"' in meta

@@ -117,10 +117,10 @@ class RewardConfig:
     """Reward r = w_c C + w_s S + w_d D + w_e E (DESIGN.md); the authors' weights."""
 
     w_collision: float = 1000.0
-    w_speed: float = 1.0
-    w_distance: float = 4.0
+    w_speed: float = 4.0
+    w_distance: float = 1.0
     w_effort: float = 10.0
-    desired_speed_mps: float = 0.0  # 0: S against the traffic's mean speed (the paper's)
+    desired_speed_mps: float = 20.0  # 0: S against the traffic's mean speed (the paper's)
 
     def __post_init__(self) -> None:
         _nonnegative(self, "reward", "w_collision", "w_speed", "w_distance", "w_effort",
@@ -131,7 +131,7 @@ class RewardConfig:
 class SimConfig:
     """The batched ring-road simulator."""
 
-    n_vehicles: int = 125
+    n_vehicles: int = 112
     lane_width_m: float = 3.7
     road_length_m: float = 600.0
     step_s: float = 1.0
@@ -263,7 +263,7 @@ class TrainConfig:
     about 100 s for the three levels on a 2-core machine, margin for a busy one
     within 10 min.
 
-    ``learners_per_env``: a small minority of the vehicles (8 of 125, 6 %), so a
+    ``learners_per_env``: a small minority of the vehicles (8 of 112, 7 %), so a
     learner's visible neighbours are level-(k-1) drivers ~95 % of the time while one
     sim step yields 8 learner steps (1 gives the literal one-learner-per-road
     version). ``average_fraction``: the exported policy is the visit-weighted mean of
