@@ -17,7 +17,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "trafficval"
 
 # lowest first; a module may import from its own layer or any layer before it
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("trafficval", "trafficval.config", "trafficval.compiled", "trafficval.artifacts"),
+    ("trafficval", "trafficval.config", "trafficval.compiled", "trafficval.artifacts",
+     "trafficval.calibration.space"),
     ("trafficval.spaces",),
     (
         "trafficval.scene",
@@ -37,6 +38,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "trafficval.sim.reward",
         "trafficval.sim.motion",
         "trafficval.sim.layout",
+        "trafficval.sim.safety",
         "trafficval.sim.kernels",
         "trafficval.sim.core",
         "trafficval.sim.env",
@@ -52,7 +54,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "trafficval.rl.levelk",
         "trafficval.rl",
     ),
-    ("trafficval.validate", "trafficval.observable", "trafficval.synth", "trafficval.recovery"),
+    ("trafficval.validate", "trafficval.observable", "trafficval.synth", "trafficval.recovery",
+     "trafficval.calibration.score"),
     (
         "trafficval.report.model",
         "trafficval.report.figures",
@@ -60,9 +63,11 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "trafficval.report.sections",
         "trafficval.report.recovery",
         "trafficval.report.training",
+        "trafficval.report.calibration",
         "trafficval.report",
     ),
     ("trafficval.pipeline",),
+    ("trafficval.calibration", "trafficval.calibration.search", "trafficval.calibrate"),
     ("trafficval.cli", "trafficval.__main__"),
 )
 

@@ -386,7 +386,8 @@ class CalibrateConfig:
     of the realism distances in units of their targets (``*_target``).
 
     ``params``: entries ``"section.key=low:high"`` (``:log`` for a log-uniform, ``:int``
-    for whole numbers) or ``"section.key=a|b|c"`` (categorical); checked when loaded
+    for whole numbers) or ``"section.key=a|b|c"`` (categorical); checked when a
+    calibration starts, before it reads any data
     (:func:`trafficval.calibration.space.parse_space`). ``grid_points`` >= 2 searches a
     grid (``optuna.samplers.GridSampler``) of that many points per range instead of TPE;
     an all-categorical space is always a grid. ``startup_trials``: the TPE sampler's
@@ -420,9 +421,11 @@ class CalibrateConfig:
         if not all(math.isfinite(float(getattr(self, f.name))) for f in fields(self)
                    if f.type in ("float", float)):  # fmt: skip
             raise ConfigError("calibrate: every number must be finite")
-        from trafficval.calibration.space import parse_space  # light: only this module
-
-        parse_space(self.params)  # raises ConfigError naming the bad entry
+        if isinstance(self.params, str) or not all(isinstance(e, str) for e in self.params):
+            raise ConfigError("calibrate.params must be a list of strings")
+        # the entries themselves are parsed and checked against the settings they name by
+        # trafficval.calibration.space.parse_space, when a calibration starts (before it
+        # reads any data): this module imports nothing of the package
 
 
 @dataclass(frozen=True)
