@@ -545,6 +545,16 @@ def real_table(headline: pd.DataFrame) -> tuple[str, dict[int, int]]:
     return "\n".join(lines), drivers
 
 
+def realism_words(out: Path) -> str:
+    """The realism table's speed and front gap of a run's report, in words."""
+    table = pd.read_csv(out / "realism.csv").set_index("quantity")
+    speed = table.loc["speed"]
+    gap = table.loc["front gap (capped at 45 m)"]
+    return (f"its mean speed is {float(speed['simulation']):.1f} against "
+            f"{float(speed['data']):.1f} m/s, speed W1 {float(speed['distance']):.1f} m/s, "
+            f"front-gap W1 {float(gap['distance']):.1f} m: the report's realism table")  # fmt: skip
+
+
 def real_block(work: Work) -> str:
     from trafficval.artifacts import read_parquet
 
@@ -597,8 +607,8 @@ def real_block(work: Work) -> str:
         f"{_ordinal_words(last)} are far too few to rank the models. And only "
         f"{_range(lv.tolist())} of the {drivers[first_lim]:,} drivers have a state compared "
         f"with a given level at n_limit = {first_lim}: the observable models are estimated "
-        "from simulated traffic that does not yet look like US-101's (it crawls near the "
-        "10 km/h floor and has collisions), so many real states are rare or absent in it."
+        f"from simulated traffic that does not yet look like US-101's ({realism_words(out)}), "
+        "so many real states are rare or absent in it."
     )
     return f"{first}\n\n{table}\n\n{after}\n\n{_stamp(work, 'real')}"
 
