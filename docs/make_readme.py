@@ -601,11 +601,12 @@ def real_block(work: Work) -> str:
     h1 = h1[(h1["set"] == "all") & (h1["n_limit"] == min(drivers))]
     lv = h1[h1["model"].astype(str).str.startswith("level-")]["drivers"].astype(int)
     first_lim = min(drivers)
+    compared = _range(lv.tolist()) if len(lv) else "none"  # tiny models: maybe no level
     after = _para(
         "With a handful of steps in a state, almost no action distribution can be rejected "
         f"(n_limit = 1), and the {drivers[last]:,} drivers with a state visited "
         f"{_ordinal_words(last)} are far too few to rank the models. And only "
-        f"{_range(lv.tolist())} of the {drivers[first_lim]:,} drivers have a state compared "
+        f"{compared} of the {drivers[first_lim]:,} drivers have a state compared "
         f"with a given level at n_limit = {first_lim}: the observable models are estimated "
         f"from simulated traffic that does not yet look like US-101's ({realism_words(out)}), "
         "so many real states are rare or absent in it."
