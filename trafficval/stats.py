@@ -9,6 +9,7 @@ scalar and the batch entry points.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,9 +22,11 @@ __all__ = [
     "TOL",
     "DiscreteKSBatchResult",
     "DiscreteKSResult",
+    "MultinomialResult",
     "discrete_ks",
     "discrete_ks_batch",
     "discrete_ks_sf",
+    "multinomial_test",
 ]
 
 #: A path reaches a threshold ``t`` when its deviation is ``>= t - TOL``.  Ties between the
@@ -616,3 +619,166 @@ def _absorbed(
         new *= cols < nwidth[:, None]
         f, base, width = new, nbase, nwidth
     return absorbed
+
+
+# ------------------------------------------------------------------ order-invariant tests
+_STATISTICS = ("prob", "llr", "chisq")
+#: Relative slack of "at least as extreme" (the reference enumeration's convention).
+_REL_TIE = 1e-7
+_ABS_TIE = 1e-12
+#: Outcomes enumerated at most per sample size; beyond, Monte Carlo (C(n + 6, 6) for K = 7:
+#: n = 20 has 230,230 outcomes).
+MAX_OUTCOMES = 250_000
+
+
+@dataclass(frozen=True)
+class MultinomialResult:
+    """Result of :func:`multinomial_test` (one test, or arrays of a batch)."""
+
+    statistic: float | NDArray[np.float64]
+    pvalue: float | NDArray[np.float64]
+    method: str  # "exact" (enumeration) or "monte-carlo"
+    standard_error: float | NDArray[np.float64]  # 0 for exact values
+
+
+def _outcomes(n: int, k: int) -> NDArray[np.int64]:
+    """Every vector of ``k`` non-negative integers summing to ``n`` (stars and bars)."""
+    bars = np.array(list(itertools.combinations(range(n + k - 1), k - 1)), dtype=np.int64)
+    bars = bars.reshape(-1, k - 1)
+    ends = np.full((bars.shape[0], 1), -1, np.int64), np.full((bars.shape[0], 1), n + k - 1)
+    return np.diff(np.hstack([ends[0], bars, ends[1]]), axis=1) - 1
+
+
+_OUTCOME_CACHE: dict[tuple[int, int], NDArray[np.int64]] = {}
+
+
+def _outcome_table(n: int, k: int) -> NDArray[np.int64]:
+    key = (n, k)
+    if key not in _OUTCOME_CACHE:
+        _OUTCOME_CACHE[key] = _outcomes(n, k)
+    return _OUTCOME_CACHE[key]
+
+
+def _statistics(
+    y: NDArray[np.float64], p: NDArray[np.float64], statistic: str
+) -> NDArray[np.float64]:
+    """The ordering statistic of outcomes ``y`` (M, K) under ``p`` (K,): larger is more extreme."""
+    n = y.sum(axis=1, keepdims=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        logp = np.log(p)
+        if statistic == "prob":  # minus the log-probability: larger is less likely
+            terms = np.where(y > 0, y * logp, 0.0)
+            return -(special.gammaln(n[:, 0] + 1) - special.gammaln(y + 1).sum(axis=1)
+                     + terms.sum(axis=1))  # fmt: skip
+        e = n * p
+        if statistic == "llr":
+            return 2.0 * np.where(y > 0, y * np.log(y / e), 0.0).sum(axis=1)
+        return np.where(e > 0, (y - e) ** 2 / e, np.where(y > 0, np.inf, 0.0)).sum(axis=1)
+
+
+def _extreme(
+    s: NDArray[np.float64], s_obs: NDArray[np.float64], statistic: str
+) -> NDArray[np.bool_]:
+    """``s`` at least as extreme as ``s_obs``, ties within the reference's slack."""
+    if statistic == "prob":  # P(y) <= P(x) (1 + 1e-7): -log P(y) >= -log P(x) - log(1 + 1e-7)
+        return s >= s_obs - np.log1p(_REL_TIE)
+    return s >= s_obs * (1.0 - _REL_TIE) - _ABS_TIE
+
+
+def multinomial_test(
+    counts: ArrayLike,
+    pmf: ArrayLike,
+    *,
+    statistic: str = "prob",
+    max_outcomes: int = MAX_OUTCOMES,
+    n_resamples: int = 100_000,
+    rng: np.random.Generator | None = None,
+) -> MultinomialResult:
+    """Goodness of fit of counts to a discrete pmf, independent of the categories' order.
+
+    The KS test orders the categories; actions have no natural order, so its decisions
+    change with an arbitrary relabelling. These tests rank outcomes by a symmetric
+    statistic: ``"prob"`` the exact multinomial test (outcomes no more probable than the
+    observed one), ``"llr"`` the likelihood-ratio statistic G = 2 sum x ln(x / (n p)),
+    ``"chisq"`` Pearson's X^2. The p-value is exact, by enumerating every outcome of the
+    same n, while there are at most ``max_outcomes`` of them; beyond, a Monte Carlo value
+    from ``n_resamples`` draws with its standard error.
+
+    Parameters
+    ----------
+    counts : array_like of int, shape (K,) or (T, K)
+        Observed counts (a batch: one test per row).
+    pmf : array_like, shape (K,) or (T, K)
+        The null distribution (entries >= 0, summing to 1).
+    statistic : {"prob", "llr", "chisq"}
+        The ordering of the outcomes.
+    max_outcomes : int
+        Largest enumeration per sample size.
+    n_resamples : int
+        Monte Carlo draws where the enumeration is too large.
+    rng : numpy.random.Generator, optional
+        The Monte Carlo stream (required for reproducibility; default a fresh one).
+
+    Returns
+    -------
+    MultinomialResult
+        ``statistic`` (the probability of the observed outcome for ``"prob"``, G or X^2
+        otherwise), ``pvalue``, ``method`` and ``standard_error``; floats for one test,
+        arrays for a batch.
+
+    Raises
+    ------
+    ValueError
+        On a bad statistic, counts or pmf (as :func:`discrete_ks`).
+
+    References
+    ----------
+    .. [1] Read, T. R. C. and Cressie, N. A. C. (1988). Goodness-of-Fit Statistics for
+           Discrete Multivariate Data. Springer.
+    .. [2] Tate, M. W. and Hyer, L. A. (1973). Inaccuracy of the X^2 test of goodness of fit
+           when expected frequencies are small. JASA 68, 836-841.
+
+    Examples
+    --------
+    >>> from trafficval.stats import multinomial_test
+    >>> res = multinomial_test([3, 0, 0, 0, 0, 0, 0], [1 / 7] * 7)
+    >>> round(res.pvalue, 8)  # the seven one-category outcomes: 7 (1/7)^3
+    0.02040816
+    """
+    if statistic not in _STATISTICS:
+        raise ValueError(f"statistic must be one of {_STATISTICS}, got {statistic!r}")
+    if max_outcomes < 1 or n_resamples < 1:
+        raise ValueError("max_outcomes and n_resamples must be >= 1")
+    c_in = np.asarray(counts)
+    single = c_in.ndim == 1
+    c, p = _validate(np.atleast_2d(c_in), pmf)
+    t, k = c.shape
+    stat = np.empty(t)
+    pval = np.empty(t)
+    err = np.zeros(t)
+    exact = True
+    gen = rng if rng is not None else np.random.default_rng()
+    n_all = c.sum(axis=1)
+    for n in np.unique(n_all):  # one outcome table per sample size
+        rows = np.flatnonzero(n_all == n)
+        m = int(special.comb(int(n) + k - 1, k - 1, exact=True))
+        table = _outcome_table(int(n), k).astype(np.float64) if m <= max_outcomes else None
+        for i in rows:
+            x = c[i].astype(np.float64)[None, :]
+            s_obs = _statistics(x, p[i], statistic)
+            if table is not None:
+                logp = -_statistics(table, p[i], "prob")
+                s = logp * -1.0 if statistic == "prob" else _statistics(table, p[i], statistic)
+                pv = float(np.exp(logp)[_extreme(s, s_obs, statistic)].sum())
+            else:
+                exact = False
+                draws = gen.multinomial(int(n), p[i], size=n_resamples).astype(np.float64)
+                hit = _extreme(_statistics(draws, p[i], statistic), s_obs, statistic)
+                pv = float(hit.mean())
+                err[i] = float(np.sqrt(max(pv * (1 - pv), 1.0 / n_resamples) / n_resamples))
+            pval[i] = min(1.0, pv)
+            stat[i] = float(np.exp(-s_obs[0])) if statistic == "prob" else float(s_obs[0])
+    method = "exact" if exact else "monte-carlo"
+    if single:
+        return MultinomialResult(float(stat[0]), float(pval[0]), method, float(err[0]))
+    return MultinomialResult(stat, pval, method, err)
