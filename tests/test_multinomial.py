@@ -48,9 +48,9 @@ def test_relabelling_the_actions_changes_nothing(statistic: str) -> None:
 
 
 def test_monte_carlo_beyond_the_enumeration_agrees_within_its_error() -> None:
-    x = np.array([10, 5, 3, 2, 4, 1, 5])
+    x = np.array([6, 4, 3, 2, 3, 1, 3])  # n = 22: 376,740 outcomes
     p = np.array([0.3, 0.2, 0.1, 0.1, 0.1, 0.1, 0.1])
-    exact = multinomial_test(x, p, statistic="chisq", max_outcomes=10**7)
+    exact = multinomial_test(x, p, statistic="chisq", max_outcomes=10**6)
     mc = multinomial_test(x, p, statistic="chisq", max_outcomes=10, n_resamples=50_000,
                           rng=np.random.default_rng(3))  # fmt: skip
     assert exact.method == "exact" and mc.method == "monte-carlo"
