@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
@@ -641,22 +642,16 @@ class MultinomialResult:
     standard_error: float | NDArray[np.float64]  # 0 for exact values
 
 
-def _outcomes(n: int, k: int) -> NDArray[np.int64]:
-    """Every vector of ``k`` non-negative integers summing to ``n`` (stars and bars)."""
+@lru_cache(maxsize=32)
+def _outcomes(n: int, k: int) -> NDArray[np.float64]:
+    """Every vector of ``k`` non-negative integers summing to ``n`` (stars and bars), as
+    floats for the statistics; read-only, shared by every test of that ``n``."""
     bars = np.array(list(itertools.combinations(range(n + k - 1), k - 1)), dtype=np.int64)
     bars = bars.reshape(-1, k - 1)
     ends = np.full((bars.shape[0], 1), -1, np.int64), np.full((bars.shape[0], 1), n + k - 1)
-    return np.diff(np.hstack([ends[0], bars, ends[1]]), axis=1) - 1
-
-
-_OUTCOME_CACHE: dict[tuple[int, int], NDArray[np.int64]] = {}
-
-
-def _outcome_table(n: int, k: int) -> NDArray[np.int64]:
-    key = (n, k)
-    if key not in _OUTCOME_CACHE:
-        _OUTCOME_CACHE[key] = _outcomes(n, k)
-    return _OUTCOME_CACHE[key]
+    table = (np.diff(np.hstack([ends[0], bars, ends[1]]), axis=1) - 1).astype(np.float64)
+    table.setflags(write=False)
+    return table
 
 
 def _statistics(
@@ -762,14 +757,14 @@ def multinomial_test(
     for n in np.unique(n_all):  # one outcome table per sample size
         rows = np.flatnonzero(n_all == n)
         m = int(special.comb(int(n) + k - 1, k - 1, exact=True))
-        table = _outcome_table(int(n), k).astype(np.float64) if m <= max_outcomes else None
+        table = _outcomes(int(n), k) if m <= max_outcomes else None
         for i in rows:
             x = c[i].astype(np.float64)[None, :]
             s_obs = _statistics(x, p[i], statistic)
             if table is not None:
-                logp = -_statistics(table, p[i], "prob")
-                s = logp * -1.0 if statistic == "prob" else _statistics(table, p[i], statistic)
-                pv = float(np.exp(logp)[_extreme(s, s_obs, statistic)].sum())
+                minus_logp = _statistics(table, p[i], "prob")
+                s = minus_logp if statistic == "prob" else _statistics(table, p[i], statistic)
+                pv = float(np.exp(-minus_logp)[_extreme(s, s_obs, statistic)].sum())
             else:
                 exact = False
                 draws = gen.multinomial(int(n), p[i], size=n_resamples).astype(np.float64)
