@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from matplotlib.ticker import MaxNLocator
 
 from trafficval import __version__
 from trafficval.artifacts import atomic_path, write_text_atomic
@@ -69,9 +70,10 @@ def progress_figure(table: pd.DataFrame) -> fg.Figure:
         ax.plot(failed["number"], np.full(len(failed), low), "x", color=FAILED_COLOR,
                 label=f"failed / interrupted ({len(failed)})")  # fmt: skip
     ax.set_xlabel("trial")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # trials are whole numbers
     ax.set_ylabel("calibration score (higher is better)")
     ax.set_title("Search progress")
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=8, loc="best")  # a fixed corner hid a trial's point
     return fig
 
 
