@@ -131,18 +131,24 @@ def heldout_figure(table: pd.DataFrame, best: int | None) -> fg.Figure:
 
 
 def _best_table(best: Mapping[str, Any]) -> pd.DataFrame:
-    rows = []
+    """The best trial's score components; each split's drivers and steps in its column's
+    name, so the numeric columns hold only the components (counts shown without decimals)."""
     labels = {"log_likelihood": "log-likelihood per step (nats)",
               "realism_penalty": "realism penalty", "speed_w1": "speed W1 (m/s)",
               "gap_w1": "front-gap W1 (m)", "action_tv": "action-class TV",
-              "collision": "collisions per vehicle-step", "steps": "decision steps",
-              "drivers": "drivers"}  # fmt: skip
-    rows.append(("score", best.get("calib_score"), best.get("heldout_score")))
+              "collision": "collisions per vehicle-step"}  # fmt: skip
     cal, held = best.get("calibration", {}) or {}, best.get("heldout", {}) or {}
-    for key, label in labels.items():
-        rows.append((label, cal.get(key), held.get(key)))
-    df = pd.DataFrame(rows, columns=["quantity", "calibration drivers", "held-out drivers"])
-    for c in ("calibration drivers", "held-out drivers"):
+    rows = [("score", best.get("calib_score"), best.get("heldout_score"))]
+    rows += [(label, cal.get(key), held.get(key)) for key, label in labels.items()]
+
+    def name(part: str, split: Mapping[str, Any]) -> str:
+        counts = [f"{int(split[k]):,} {k.replace('steps', 'decision steps')}"
+                  for k in ("drivers", "steps") if split.get(k) is not None]  # fmt: skip
+        return f"{part} ({', '.join(counts)})" if counts else part
+
+    cols = ["quantity", name("calibration", cal), name("held-out", held)]
+    df = pd.DataFrame(rows, columns=cols)
+    for c in cols[1:]:
         df[c] = pd.to_numeric(df[c], errors="coerce").astype(np.float64)
     return df
 
