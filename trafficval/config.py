@@ -114,7 +114,8 @@ class IngestConfig:
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Reward r = w_c C + w_s S + w_d D + w_e E (DESIGN.md); the authors' weights."""
+    """Reward r = w_c C + w_s S + w_d D + w_e E (DESIGN.md); the defaults and how they
+    depart from the authors' weights: defaults.toml, [reward]."""
 
     w_collision: float = 1000.0
     w_speed: float = 4.0
