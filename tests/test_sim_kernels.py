@@ -45,15 +45,16 @@ def pair(n_envs: int, sp: SpacesConfig, sim: SimConfig, seed: int) -> tuple[Batc
 
 @pytest.mark.parametrize("safe", [False, True])
 @pytest.mark.parametrize(
-    ("lanes", "vehicles", "lane_position", "min_collisions"),
-    [(5, 125, True, 50), (3, 40, False, 10), (2, 7, True, 0)],
+    ("lanes", "vehicles", "lane_position", "own_speed", "min_collisions"),
+    [(5, 125, True, False, 50), (3, 40, False, True, 10), (2, 7, True, True, 0)],
 )
 def test_trajectories_identical(
-    lanes: int, vehicles: int, lane_position: bool, min_collisions: int, safe: bool
+    lanes: int, vehicles: int, lane_position: bool, own_speed: bool, min_collisions: int,
+    safe: bool,
 ) -> None:
     """Both physics: the chosen accelerations as they are, and with the safety rules
     (trafficval/sim/safety.py), whose refusals and speed caps must then occur."""
-    sp = SpacesConfig(n_lanes=lanes, lane_position=lane_position)
+    sp = SpacesConfig(n_lanes=lanes, lane_position=lane_position, own_speed=own_speed)
     sim = dataclasses.replace(SimConfig(), n_vehicles=vehicles, safe_following=safe)
     a, b = pair(4, sp, sim, seed=lanes)
     assert_same(a, b, "reset: ")

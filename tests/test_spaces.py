@@ -14,12 +14,14 @@ from trafficval.spaces import (
     Distance,
     LanePosition,
     Motion,
+    Speed,
     StateSpace,
     classify_action,
     classify_distance,
     classify_motion,
     lane_position,
     observe,
+    own_speed_class,
 )
 
 CFG = SpacesConfig()
@@ -34,6 +36,42 @@ def test_decode_encode_is_identity_over_the_whole_space(lane_pos: bool, size: in
     assert np.array_equal(space.encode(d, m, lp), ids)
     # every class combination appears exactly once
     assert len({tuple(r) for r in np.column_stack([d, m, lp])}) == size
+
+
+@pytest.mark.parametrize("lane_pos, size", [(True, 531_441), (False, 177_147)])
+def test_own_speed_triples_the_space_and_decodes(lane_pos: bool, size: int) -> None:
+    space = StateSpace(SpacesConfig(lane_position=lane_pos, own_speed=True))
+    assert space.size == size
+    ids = np.arange(space.size)
+    d, m, lp = space.decode(ids)
+    sp = space.decode_speed(ids)
+    assert np.array_equal(space.encode(d, m, lp, sp), ids)
+    assert len({tuple(r) for r in np.column_stack([d, m, lp, sp])}) == size
+    # the speed digit is the most significant: the paper's space is its SLOW block
+    assert (sp[: size // 3] == Speed.SLOW).all() and (sp[-(size // 3) :] == Speed.FAST).all()
+    with pytest.raises(ValueError, match="speed classes"):
+        space.encode(d[:1], m[:1], lp[:1])
+    assert space.name(size - 1).endswith("speed=fast")
+
+
+def test_own_speed_class_boundaries_and_observe() -> None:
+    cfg = SpacesConfig(own_speed=True, slow_mps=8.0, fast_mps=16.0)
+    v = np.array([0.0, 7.999, 8.0, 12.0, 16.0, 16.001, 30.0, np.nan])
+    want = [0, 0, 1, 1, 1, 2, 2, 1]
+    assert own_speed_class(v, cfg).tolist() == want
+    gap = np.full((v.size, 5), np.nan)
+    lane = np.full(v.size, 3)
+    with pytest.raises(ValueError, match="speed_mps"):
+        observe(gap, gap, lane, cfg)
+    d, m, lp, state = observe(gap, gap, lane, cfg, speed_mps=v)
+    space = StateSpace(cfg)
+    assert space.decode_speed(state).tolist() == want
+    assert np.array_equal(state, space.encode(d, m, lp, np.array(want)))
+    # without the component the same scene has one state whatever the speed
+    _, _, _, plain = observe(gap, gap, lane, CFG, speed_mps=v)
+    assert len(set(plain.tolist())) == 1
+    with pytest.raises(Exception, match="slow_mps <= fast_mps"):
+        SpacesConfig(slow_mps=20.0, fast_mps=10.0)
 
 
 @given(

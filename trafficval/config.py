@@ -53,6 +53,9 @@ class SpacesConfig:
     maintain_mps2: float = 0.25
     hard_mps2: float = 3.0
     lane_position: bool = True
+    own_speed: bool = False
+    slow_mps: float = 8.0
+    fast_mps: float = 16.0
     n_lanes: int = 5
     maintain_sd_mps2: float = 0.075
     accel_low_mps2: float = 0.5
@@ -71,6 +74,11 @@ class SpacesConfig:
             )
         if not self.maintain_mps2 < self.hard_mps2:
             raise ConfigError("spaces: need maintain_mps2 < hard_mps2")
+        _nonnegative(self, "spaces", "slow_mps", "fast_mps")
+        if not self.slow_mps <= self.fast_mps:
+            raise ConfigError(
+                f"spaces: need slow_mps <= fast_mps, got {self.slow_mps}, {self.fast_mps}"
+            )
         if not self.accel_low_mps2 <= self.accel_high_mps2:
             raise ConfigError("spaces: need accel_low_mps2 <= accel_high_mps2")
         if self.n_lanes < 2:

@@ -13,8 +13,11 @@ them, and the simulator's compiled ring scene (:mod:`trafficval.sim.scene`) and 
 
 State ids use a mixed radix: each of the five slots contributes the digit
 ``3 * distance + motion`` (0..8) with weight ``9 ** slot``; the lane position,
-when enabled, contributes ``9 ** 5 * lane_position``. So the state space has
-``9 ** 5 = 59,049`` states (the paper's) or ``3 * 9 ** 5 = 177,147``.
+when enabled, contributes ``9 ** 5 * lane_position``, and the ego's own speed
+class, when enabled, ``9 ** 5 * 3 ** lane * speed`` (``lane`` 1 with the lane
+component, else 0). So the state space has ``9 ** 5 = 59,049`` states (the
+paper's), ``3 * 9 ** 5 = 177,147`` with the lane position or ``9 * 9 ** 5 =
+531,441`` with both.
 """
 
 from __future__ import annotations
@@ -57,6 +60,20 @@ class LanePosition(IntEnum):
     RIGHTMOST = 2
 
 
+class Speed(IntEnum):
+    """The ego's own speed class, so a policy can tell a jam from a free road.
+
+    The paper's five slots see only relative motion: a driver crawling behind a far
+    front neighbour and one cruising behind it are in the same state, so no policy can
+    learn "slow on a free road: accelerate". The authors' released code observes more
+    than the five slots; this is the smallest such addition (DESIGN.md, Vocabulary).
+    """
+
+    SLOW = 0
+    MEDIUM = 1
+    FAST = 2
+
+
 class Slot(IntEnum):
     """The five neighbours a driver watches; the order fixes the state-id digits."""
 
@@ -94,6 +111,7 @@ _APPROACHING, _STABLE, _DISTANCING = (
 _LEFTMOST, _MIDDLE, _RIGHTMOST = (
     int(LanePosition.LEFTMOST), int(LanePosition.MIDDLE), int(LanePosition.RIGHTMOST),
 )  # fmt: skip
+_SLOW, _MEDIUM, _FAST = int(Speed.SLOW), int(Speed.MEDIUM), int(Speed.FAST)
 _MAINTAIN, _ACC, _DEC = int(Action.MAINTAIN), int(Action.ACCELERATE), int(Action.DECELERATE)
 _HACC, _HDEC = int(Action.HARD_ACCELERATE), int(Action.HARD_DECELERATE)
 _LEFT, _RIGHT = int(Action.MOVE_LEFT), int(Action.MOVE_RIGHT)
@@ -115,6 +133,9 @@ class Quantiser(NamedTuple):
     hard_mps2: float
     n_lanes: int
     with_lane_position: bool
+    with_own_speed: bool
+    slow_mps: float
+    fast_mps: float
 
 
 def quantiser(config: SpacesConfig) -> Quantiser:
@@ -124,6 +145,8 @@ def quantiser(config: SpacesConfig) -> Quantiser:
         stable_mps=float(config.stable_mps), maintain_mps2=float(config.maintain_mps2),
         hard_mps2=float(config.hard_mps2), n_lanes=int(config.n_lanes),
         with_lane_position=bool(config.lane_position),
+        with_own_speed=bool(config.own_speed), slow_mps=float(config.slow_mps),
+        fast_mps=float(config.fast_mps),
     )  # fmt: skip
 
 
@@ -166,6 +189,16 @@ def lane_position_class(lane: int, q: Quantiser) -> int:
 
 
 @nb.njit(cache=True, nogil=True)
+def speed_class(speed_mps: float, q: Quantiser) -> int:
+    """slow < ``slow_mps`` <= medium <= ``fast_mps`` < fast; NaN is MEDIUM."""
+    if speed_mps < q.slow_mps:
+        return _SLOW
+    if speed_mps > q.fast_mps:
+        return _FAST
+    return _MEDIUM
+
+
+@nb.njit(cache=True, nogil=True)
 def slot_digit(distance: int, motion: int, slot: int) -> int:
     """The contribution ``(3 distance + motion) 9 ** slot`` of one slot to the state id."""
     return (3 * distance + motion) * _POW[slot]
@@ -175,6 +208,15 @@ def slot_digit(distance: int, motion: int, slot: int) -> int:
 def lane_digit(lane_pos: int, q: Quantiser) -> int:
     """The contribution ``9 ** 5 lane_position`` of the lane position (0 without it)."""
     return lane_pos * _BASE if q.with_lane_position else 0
+
+
+@nb.njit(cache=True, nogil=True)
+def speed_digit(speed: int, q: Quantiser) -> int:
+    """The contribution ``9 ** 5 * 3 ** lane * speed`` of the own-speed class (0 without
+    it); ``lane`` is 1 with the lane-position component."""
+    if not q.with_own_speed:
+        return 0
+    return speed * _BASE * (3 if q.with_lane_position else 1)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -214,6 +256,12 @@ def _lane_rows(lane: np.ndarray, q: Quantiser, out: np.ndarray) -> None:
 
 
 @nb.njit(cache=True, nogil=True)
+def _speed_rows(v: np.ndarray, q: Quantiser, out: np.ndarray) -> None:
+    for i in range(v.shape[0]):
+        out[i] = speed_class(v[i], q)
+
+
+@nb.njit(cache=True, nogil=True)
 def _action_rows(a: np.ndarray, dl: np.ndarray, q: Quantiser, out: np.ndarray) -> None:
     for i in range(a.shape[0]):
         out[i] = action_class(a[i], dl[i], q)
@@ -221,10 +269,10 @@ def _action_rows(a: np.ndarray, dl: np.ndarray, q: Quantiser, out: np.ndarray) -
 
 @nb.njit(cache=True, nogil=True)
 def _encode_rows(
-    d: np.ndarray, m: np.ndarray, lp: np.ndarray, q: Quantiser, out: np.ndarray
+    d: np.ndarray, m: np.ndarray, lp: np.ndarray, sp: np.ndarray, q: Quantiser, out: np.ndarray
 ) -> None:
     for i in range(d.shape[0]):
-        st = lane_digit(lp[i], q)
+        st = lane_digit(lp[i], q) + speed_digit(sp[i], q)
         for s in range(d.shape[1]):
             st += slot_digit(d[i, s], m[i, s], s)
         out[i] = st
@@ -263,6 +311,11 @@ def lane_position(lane: npt.ArrayLike, config: SpacesConfig) -> IntArray:
     return _flat_map(_lane_rows, quantiser(config), lane, dtypes=(np.int64,))
 
 
+def own_speed_class(speed_mps: npt.ArrayLike, config: SpacesConfig) -> IntArray:
+    """Own-speed class of speeds (:func:`speed_class`), whether or not the state uses it."""
+    return _flat_map(_speed_rows, quantiser(config), speed_mps, dtypes=(np.float64,))
+
+
 def classify_action(
     accel_mps2: npt.ArrayLike, lane_change: npt.ArrayLike, config: SpacesConfig
 ) -> IntArray:
@@ -279,19 +332,27 @@ def classify_action(
 
 @dataclass(frozen=True)
 class StateSpace:
-    """Mixed-radix encoding of (5 slot classes, lane position) into one state id."""
+    """Mixed-radix encoding of (5 slot classes, lane position, own speed) into one id."""
 
     config: SpacesConfig
 
     @property
     def size(self) -> int:
-        """Number of states: 9**5, times 3 with the lane-position component."""
-        return _DIGIT**N_SLOTS * (3 if self.config.lane_position else 1)
+        """Number of states: 9**5, times 3 with the lane position, times 3 with the speed."""
+        lane = 3 if self.config.lane_position else 1
+        speed = 3 if self.config.own_speed else 1
+        return _DIGIT**N_SLOTS * lane * speed
 
     def encode(
-        self, distance: npt.ArrayLike, motion: npt.ArrayLike, lane_pos: npt.ArrayLike
+        self,
+        distance: npt.ArrayLike,
+        motion: npt.ArrayLike,
+        lane_pos: npt.ArrayLike,
+        speed: npt.ArrayLike | None = None,
     ) -> IntArray:
-        """State ids from classes: ``distance``/``motion`` shape (n, 5), ``lane_pos`` (n,)."""
+        """State ids from classes: ``distance``/``motion`` shape (n, 5), ``lane_pos`` and
+        ``speed`` (:class:`Speed` classes) (n,); ``speed`` is needed only with
+        ``config.own_speed``."""
         d = np.asarray(distance, dtype=np.int64)
         m = np.asarray(motion, dtype=np.int64)
         lp = np.asarray(lane_pos, dtype=np.int64)
@@ -302,36 +363,56 @@ class StateSpace:
             )
         if lp.shape != d.shape[:1]:
             raise ValueError(f"lane_pos must have shape ({d.shape[0]},), got {lp.shape}")
-        for name, arr in (("distance", d), ("motion", m), ("lane_pos", lp)):
+        if speed is None:
+            if self.config.own_speed:
+                raise ValueError("spaces.own_speed is on: encode needs the speed classes")
+            sp = np.full(lp.shape, _MEDIUM, dtype=np.int64)
+        else:
+            sp = np.asarray(speed, dtype=np.int64)
+            if sp.shape != lp.shape:
+                raise ValueError(f"speed must have shape ({d.shape[0]},), got {sp.shape}")
+        for name, arr in (("distance", d), ("motion", m), ("lane_pos", lp), ("speed", sp)):
             if arr.size and (arr.min() < 0 or arr.max() > 2):
                 raise ValueError(f"{name} classes must be in 0..2")
         state = np.empty(d.shape[0], dtype=np.int64)
         _encode_rows(
             np.ascontiguousarray(d), np.ascontiguousarray(m), np.ascontiguousarray(lp),
-            quantiser(self.config), state,
+            np.ascontiguousarray(sp), quantiser(self.config), state,
         )  # fmt: skip
         return state
 
-    def decode(self, state: npt.ArrayLike) -> tuple[IntArray, IntArray, IntArray]:
-        """Classes ``(distance (n,5), motion (n,5), lane_pos (n,))`` of state ids.
-
-        Without the lane component the lane position decodes as MIDDLE (unknown).
-        """
+    def _checked(self, state: npt.ArrayLike) -> IntArray:
         s = np.asarray(state, dtype=np.int64)
         if s.ndim != 1:
             raise ValueError(f"state ids must be 1-D, got shape {s.shape}")
         if s.size and (s.min() < 0 or s.max() >= self.size):
             raise ValueError(f"state ids must be in 0..{self.size - 1}")
+        return s
+
+    def decode(self, state: npt.ArrayLike) -> tuple[IntArray, IntArray, IntArray]:
+        """Classes ``(distance (n,5), motion (n,5), lane_pos (n,))`` of state ids.
+
+        Without the lane component the lane position decodes as MIDDLE (unknown);
+        :meth:`decode_speed` gives the own-speed class.
+        """
+        s = self._checked(state)
         base = s % _DIGIT**N_SLOTS
         digits = (base[:, None] // _DIGIT ** np.arange(N_SLOTS, dtype=np.int64)) % _DIGIT
         if self.config.lane_position:
-            lp = s // _DIGIT**N_SLOTS
+            lp = (s // _DIGIT**N_SLOTS) % 3
         else:
             lp = np.full(s.shape, int(LanePosition.MIDDLE), dtype=np.int64)
         return digits // 3, digits % 3, lp
 
+    def decode_speed(self, state: npt.ArrayLike) -> IntArray:
+        """Own-speed classes of state ids; MEDIUM (unknown) without the speed component."""
+        s = self._checked(state)
+        if not self.config.own_speed:
+            return np.full(s.shape, _MEDIUM, dtype=np.int64)
+        return s // (_DIGIT**N_SLOTS * (3 if self.config.lane_position else 1))
+
     def name(self, state: int) -> str:
-        """A readable name such as ``front=close/approaching ... lane=middle``."""
+        """A readable name such as ``front=close/approaching ... lane=middle speed=slow``."""
         d, m, lp = self.decode(np.array([state]))
         parts = [
             f"{SLOT_NAMES[k]}={Distance(int(d[0, k])).name.lower()}/"
@@ -340,6 +421,9 @@ class StateSpace:
         ]
         if self.config.lane_position:
             parts.append(f"lane={LanePosition(int(lp[0])).name.lower()}")
+        if self.config.own_speed:
+            sp = int(self.decode_speed(np.array([state]))[0])
+            parts.append(f"speed={Speed(sp).name.lower()}")
         return " ".join(parts)
 
 
@@ -361,12 +445,18 @@ def legal_actions(config: SpacesConfig) -> npt.NDArray[np.bool_]:
 
 
 def observe(
-    gap_m: npt.ArrayLike, closing_mps: npt.ArrayLike, lane: npt.ArrayLike, config: SpacesConfig
+    gap_m: npt.ArrayLike,
+    closing_mps: npt.ArrayLike,
+    lane: npt.ArrayLike,
+    config: SpacesConfig,
+    *,
+    speed_mps: npt.ArrayLike | None = None,
 ) -> tuple[IntArray, IntArray, IntArray, IntArray]:
     """Quantise a neighbour table into ``(distance, motion, lane_pos, state)``.
 
     ``gap_m`` and ``closing_mps`` have shape (n, 5) in :class:`Slot` order with NaN
-    for an absent neighbour (as returned by :func:`trafficval.scene.find_neighbours`).
+    for an absent neighbour (as returned by :func:`trafficval.scene.find_neighbours`);
+    ``speed_mps`` (n,) is the ego's own speed, needed only with ``config.own_speed``.
     One compiled pass of the functions the simulator's ring scene calls.
     """
     gap = np.ascontiguousarray(gap_m, dtype=np.float64)
@@ -379,12 +469,20 @@ def observe(
         )
     if ln.shape != gap.shape[:1]:
         raise ValueError(f"lane must have shape ({gap.shape[0]},), got {ln.shape}")
+    if speed_mps is None:
+        if config.own_speed:
+            raise ValueError("spaces.own_speed is on: observe needs speed_mps")
+        v = np.full(ln.shape, np.nan)
+    else:
+        v = np.ascontiguousarray(speed_mps, dtype=np.float64)
+        if v.shape != ln.shape:
+            raise ValueError(f"speed_mps must have shape ({gap.shape[0]},), got {v.shape}")
     n = gap.shape[0]
     d = np.empty((n, N_SLOTS), dtype=np.int64)
     m = np.empty((n, N_SLOTS), dtype=np.int64)
     lp = np.empty(n, dtype=np.int64)
     state = np.empty(n, dtype=np.int64)
-    _observe_rows(gap, c, ln, quantiser(config), d, m, lp, state)
+    _observe_rows(gap, c, ln, v, quantiser(config), d, m, lp, state)
     return d, m, lp, state
 
 
@@ -393,6 +491,7 @@ def _observe_rows(
     gap: np.ndarray,
     c: np.ndarray,
     lane: np.ndarray,
+    speed: np.ndarray,
     q: Quantiser,
     d: np.ndarray,
     m: np.ndarray,
@@ -401,7 +500,7 @@ def _observe_rows(
 ) -> None:
     for i in range(gap.shape[0]):
         lpi = lane_position_class(lane[i], q)
-        st = lane_digit(lpi, q)
+        st = lane_digit(lpi, q) + speed_digit(speed_class(speed[i], q), q)
         for s in range(gap.shape[1]):
             dc = distance_class(gap[i, s], q)
             mc = motion_class(c[i, s], gap[i, s], q)

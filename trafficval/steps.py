@@ -184,7 +184,7 @@ def decision_steps(frames: pd.DataFrame, config: Config) -> tuple[pd.DataFrame, 
         stats.excluded["censored_edge"] = int(cut.sum())
         start, end = start[~cut], end[~cut]
         gap, closing = gap[~cut], closing[~cut]
-    d, m, lpos, state = observe(gap, closing, lane[start], config.spaces)
+    d, m, lpos, state = observe(gap, closing, lane[start], config.spaces, speed_mps=v[start])
 
     dt = step * FRAME_S
     if config.ingest.accel_source == "velocity" or config.ingest.kinematics == "savgol":

@@ -94,7 +94,9 @@ class NumpyBatchedSim(BatchedSim):
             self.v.ravel()[order],
             ring_length_m=self.sim.road_length_m,
         )
-        d, m, lp, st = observe(nb.gap_m, nb.closing_mps, lane_s, self.spaces)
+        d, m, lp, st = observe(
+            nb.gap_m, nb.closing_mps, lane_s, self.spaces, speed_mps=self.v.ravel()[order]
+        )
         index = np.where(nb.index >= 0, order[nb.index] % self.n_vehicles, -1)
         shape = (self.n_envs, self.n_vehicles)
 

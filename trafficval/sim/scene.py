@@ -35,6 +35,8 @@ from trafficval.spaces import (
     lane_position_class,
     motion_class,
     slot_digit,
+    speed_class,
+    speed_digit,
 )
 
 IntArray = npt.NDArray[np.int64]
@@ -248,7 +250,7 @@ def scene_env(
         yi = yq[i]
         vi = v[b, i]
         lp = lane_position_class(li, qt)
-        st = lane_digit(lp, qt)
+        st = lane_digit(lp, qt) + speed_digit(speed_class(vi, qt), qt)
         for s in range(5):
             tl = li + _OFFSETS[s]
             a = ub[i, _OFFSETS[s] + 1]
