@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from trafficval.population import driver_log_likelihood
 from trafficval.validate import DRIVER_KEYS, true_levels
 
 ACCEPTANCE_TARGET = 0.90  # the generating level accepted in >= 90% of compared states
@@ -199,27 +200,8 @@ def bayes_identification(
     >>> bayes_identification(steps, {0: p0, 1: p1}, truth).identified
     1.0
     """
-    if not models:
-        raise ValueError("no models to classify between")
-    if not 0.0 < floor < 1.0:
-        raise ValueError(f"floor must be in (0, 1), got {floor}")
     levels = sorted(models)
-    tables = [np.asarray(models[k], dtype=np.float64) for k in levels]
-    shape = tables[0].shape
-    if len(shape) != 2 or any(t.shape != shape for t in tables):
-        raise ValueError(f"models must all have shape (S, A); got {[t.shape for t in tables]}")
-    s = steps["state"].to_numpy(np.int64)
-    a = steps["action"].to_numpy(np.int64)
-    if s.size and (s.min() < 0 or s.max() >= shape[0] or a.min() < 0 or a.max() >= shape[1]):
-        raise ValueError(f"states must be in [0, {shape[0]}) and actions in [0, {shape[1]})")
-    keys = [k for k in DRIVER_KEYS if k in steps.columns]
-    logp = np.column_stack([np.log(np.maximum(t[s, a], floor)) for t in tables])
-    ll = (
-        pd.DataFrame(logp, columns=levels)
-        .groupby([steps[k].to_numpy() for k in keys], sort=True)
-        .sum()
-    )
-    ll.index.names = keys
+    ll = driver_log_likelihood(steps, {k: models[k] for k in levels}, floor=floor)
     if "true_level" not in truth.columns and "level" in truth.columns:
         truth = truth.rename(columns={"level": "true_level"})
     if "true_level" not in truth.columns or "vehicle_id" not in truth.columns:
