@@ -531,6 +531,22 @@ def _parse_override(text: str) -> tuple[str, str, Any]:
     return section, name, value
 
 
+SETTINGS_FILE = "trafficval.toml"
+"""The settings file every command (and the Python API) reads from the working folder."""
+
+
+def settings_file(path: str | Path | None = None) -> Path | None:
+    """The settings file to read: ``path``, else ``./trafficval.toml`` if it exists, else None.
+
+    What every command does without ``--config`` and :func:`trafficval.load_config` (the
+    Python API's default settings) does without a path, so the two agree.
+    """
+    if path is not None:
+        return Path(path)
+    here = Path(SETTINGS_FILE)
+    return here if here.is_file() else None
+
+
 def load_config(
     path: str | Path | None = None,
     overrides: Sequence[str] = (),

@@ -7,7 +7,7 @@ import sys
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from typing import Any, TypeVar
 
-from trafficval.config import Config, ConfigError, load_config
+from trafficval.config import Config, ConfigError, load_config, settings_file
 
 T = TypeVar("T")
 
@@ -33,11 +33,7 @@ def resolve_config(
     args: argparse.Namespace, values: Mapping[str, Mapping[str, Any]] | None = None
 ) -> tuple[Config, dict[str, str]]:
     """The effective config: defaults < settings file < dedicated flags < --set."""
-    from pathlib import Path
-
-    path = args.config
-    if path is None and Path("trafficval.toml").is_file():
-        path = "trafficval.toml"
+    path = settings_file(args.config)
     clean = {s: {k: v for k, v in t.items() if v is not None} for s, t in (values or {}).items()}
     return load_config(path, args.overrides, values={s: t for s, t in clean.items() if t})
 
