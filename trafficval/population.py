@@ -881,7 +881,8 @@ def posterior_table(
 ) -> pd.DataFrame:
     """Per driver: keys, decision steps, the posterior of each type and the most likely.
 
-    With ``truth`` (:func:`trafficval.validate.read_truth`), a ``true_level`` column.
+    With ``truth`` (:func:`trafficval.validate.read_truth`, or ``vehicle_id`` and
+    ``level`` as in ``truth.csv``), a ``true_level`` column.
     """
     post = np.asarray(posterior, dtype=np.float64)
     if post.shape != likelihood.loglik.shape:
@@ -894,6 +895,8 @@ def posterior_table(
     if truth is not None:
         from trafficval.validate import true_levels
 
+        if "true_level" not in truth.columns and "level" in truth.columns:
+            truth = truth.rename(columns={"level": "true_level"})
         out["true_level"] = true_levels(out, truth)
     return out
 
