@@ -341,6 +341,39 @@ class ValidateConfig:
 
 
 @dataclass(frozen=True)
+class PopulationConfig:
+    """Who is which level (:mod:`trafficval.population`): type posteriors and the mixture.
+
+    ``bootstrap`` driver-level replicates give intervals of ``confidence``; the types
+    are the levels' observable models and uniform, plus, with ``empirical``, the other
+    drivers' state-conditional action distribution smoothed with ``smoothing``
+    pseudo-steps. ``tol`` and ``max_iter`` bound the EM; ``seed`` the resampling;
+    ``confident`` is the posterior that counts as sure of a type along a track; the
+    report draws the tracks of ``examples`` drivers.
+    """
+
+    bootstrap: int = 1000
+    confidence: float = 0.95
+    empirical: bool = False
+    smoothing: float = 1.0
+    tol: float = 1e-8
+    max_iter: int = 5000
+    seed: int = 2019
+    confident: float = 0.9
+    examples: int = 4
+
+    def __post_init__(self) -> None:
+        _positive(self, "population", "bootstrap", "smoothing", "max_iter")
+        _nonnegative(self, "population", "seed", "examples")
+        if not 0.0 < self.confidence < 1.0:
+            raise ConfigError(f"population.confidence must be in (0, 1), got {self.confidence}")
+        if not 0.0 < self.tol < 1.0:
+            raise ConfigError(f"population.tol must be in (0, 1), got {self.tol}")
+        if not 0.5 < self.confident < 1.0:
+            raise ConfigError(f"population.confident must be in (0.5, 1), got {self.confident}")
+
+
+@dataclass(frozen=True)
 class SynthConfig:
     """Synthetic traffic shaped like NGSIM, and the observable models made from it.
 
@@ -358,8 +391,11 @@ class SynthConfig:
     model_envs: int = 8
     model_traffic: str = "mixture"
     sensitivity_envs: int = 2
+    weights: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
+        if any(not 0.0 < w < math.inf for w in self.weights):
+            raise ConfigError(f"synth.weights must all be > 0, got {list(self.weights)}")
         _nonnegative(self, "synth", "window_m", "sensitivity_envs")
         _positive(self, "synth", "ring_m", "minutes", "envs", "model_minutes", "model_envs")
         if self.noise not in NOISE_MODELS:
@@ -464,6 +500,7 @@ class Config:
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     validate: ValidateConfig = field(default_factory=ValidateConfig)
+    population: PopulationConfig = field(default_factory=PopulationConfig)
     synth: SynthConfig = field(default_factory=SynthConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
     calibrate: CalibrateConfig = field(default_factory=CalibrateConfig)
