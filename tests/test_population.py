@@ -266,3 +266,76 @@ def test_step_log_probs_and_dynamic_options_are_checked() -> None:
         dynamic_posterior(lik, prior=[1.0])
     with pytest.raises(ValueError, match="shares must have one entry"):
         sample_steps({0: np.full((2, A), 1 / A)}, [0.5, 0.5], n_drivers=2, steps_per_driver=1)
+
+
+# --------------------------------------------------------------- synth --weights
+
+
+def test_synth_weights_set_the_mixture_that_truth_csv_records(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from support.validation import make_policy
+
+    from trafficval.config import SpacesConfig, load_config
+    from trafficval.synth import mixture_weights, synthesize
+
+    spaces = SpacesConfig(lane_position=False)
+    config = load_config(overrides=["spaces.lane_position=false"])[0]
+    config = replace(config, synth=replace(config.synth, window_m=0.0))  # one id per driver
+    level1 = make_policy(1, {}, {}, spaces)  # uniform everywhere: a driver of its own kind
+    policies = {0: None, 1: level1}
+    shares = []
+    for weights in ([3.0, 1.0], [1.0, 3.0]):
+        out = tmp_path / "-".join(map(str, weights))
+        syn = synthesize(out, policies, config, minutes=0.2, envs=2, seed=1, weights=weights)
+        truth = pd.read_csv(syn.truth)
+        shares.append(float((truth["level"] == 0).mean()))
+    n = config.sim.n_vehicles  # exactly round(w * n) vehicles of each level on every ring
+    assert shares[0] == pytest.approx(round(0.75 * n) / n)
+    assert shares[1] == pytest.approx(round(0.25 * n) / n)
+    # synth.weights is the default of the weights argument
+    cfg = replace(config, synth=replace(config.synth, weights=(1.0, 3.0)))
+    syn = synthesize(tmp_path / "cfg", policies, cfg, minutes=0.2, envs=2, seed=1)
+    assert float((pd.read_csv(syn.truth)["level"] == 0).mean()) == shares[1]
+    assert mixture_weights([0, 1, 2], [2, 1, 1]) == [0.5, 0.25, 0.25]
+    assert mixture_weights([0, 1], None) == [0.5, 0.5]
+    with pytest.raises(ValueError, match=r"1 weight\(s\) for 2 level\(s\)"):
+        synthesize(tmp_path / "bad", policies, config, minutes=0.2, envs=1, weights=[1.0])
+    with pytest.raises(ValueError, match="positive"):
+        mixture_weights([0, 1], [1.0, 0.0])
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--weights", "1", "2"], "--weights: 2 weight(s) for 4 level(s)"),
+        (["--levels", "0", "1", "--weights", "1", "0"], "a weight must be positive"),
+        (["--levels", "0", "1", "--weights", "1", "nan"], "a weight must be positive"),
+        (["--levels", "0", "0", "--weights", "1", "1"], "a level appears twice"),
+    ],
+)
+def test_synth_command_refuses_wrong_weights_before_doing_anything(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], message: str
+) -> None:
+    from trafficval.cli import main
+
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exit_:
+        main(["synth", "--out", str(out), "--quiet", *args])
+    assert exit_.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()  # nothing trained, nothing written
+
+
+def test_synth_setting_with_the_wrong_count_is_one_line_and_status_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from trafficval.cli import main
+
+    out = tmp_path / "out"
+    code = main(["synth", "--out", str(out), "--levels", "0", "--quiet",
+                 "--set", "synth.weights=[1, 2]"])  # fmt: skip
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "2 weight(s) for 1 level(s)" in err[0]
+    assert not (out / "truth.csv").exists()

@@ -82,6 +82,33 @@ class SynthResult:
     summary: ExportSummary | RecordingSummary
 
 
+def mixture_weights(levels: Sequence[int], weights: Sequence[float] | None) -> list[float]:
+    """The shares of ``levels`` (in that order) from ``weights``: one positive, finite
+    weight per level, normalised to sum to 1; ``None`` or empty is the equal mixture.
+
+    Raises
+    ------
+    ValueError
+        If the counts differ or a weight is not a positive finite number.
+    """
+    n = len(levels)
+    if n == 0:
+        raise ValueError("no levels to mix")
+    if weights is None or len(weights) == 0:
+        return [1.0 / n] * n
+    w = [float(x) for x in weights]
+    if len(w) != n:
+        lv = " ".join(str(int(k)) for k in levels)
+        raise ValueError(
+            f"{len(w)} weight(s) for {n} level(s) ({lv}): give one weight per level, in the "
+            "levels' order"
+        )
+    if any(not 0.0 < x < float("inf") for x in w):
+        raise ValueError(f"weights must all be positive and finite, got {w}")
+    total = sum(w)
+    return [x / total for x in w]
+
+
 def load_level_policies(
     directory: str | Path, levels: Sequence[int], config: Config
 ) -> dict[int, Policy | None]:
@@ -139,8 +166,12 @@ def synthesize(
     seed : int
         Root seed of the simulation, the driver assignment and the noise.
     weights : sequence of float, optional
-        Share of each level (in ``sorted(policies)`` order); equal by default.
+        Weight of each level (in ``sorted(policies)`` order), positive, normalised
+        (:func:`mixture_weights`); by default ``synth.weights``, and an equal mixture
+        when that is empty. ``truth.csv`` holds the level of every driver.
     """
+    order = sorted(int(k) for k in policies)
+    weights = mixture_weights(order, config.synth.weights if weights is None else weights)
     minutes = config.synth.minutes if minutes is None else minutes
     envs = config.synth.envs if envs is None else envs
     if not minutes > 0:
