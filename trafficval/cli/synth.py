@@ -46,9 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Simulate US-101-like traffic whose drivers are a known mixture (equal, "
         "or --weights) of level-k drivers, record it as NGSIM would (a 640 m window of a "
         "longer ring, a new vehicle id per passage, NGSIM's measurement noise) and write it "
-        "as an NGSIM trajectory file (DIR/synthetic-us101.txt.gz) with DIR/truth.csv (vehicle id -> "
-        "level). Level 0 is the rule; levels >= 1 come from --policies (trained there first "
-        "if missing).",
+        "as an NGSIM trajectory file (DIR/synthetic-us101.txt.gz) with DIR/truth.csv "
+        "(vehicle id -> level). Level 0 is the rule; levels >= 1 come from --policies "
+        "(trained there first if missing).",
         epilog="examples:\n"
         "  trafficval synth --out synthetic                 # like NGSIM: window, noise\n"
         "  trafficval synth --out clean --noise none        # the window, no noise\n"
