@@ -69,8 +69,14 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ),
     ("trafficval.pipeline",),
     ("trafficval.calibration", "trafficval.calibration.search", "trafficval.calibrate"),
+    ("trafficval.api",),
     ("trafficval.cli", "trafficval.__main__"),
 )
+
+LAZY_API = {"trafficval": "trafficval.api"}
+"""The package offers the API's functions (``tv.validate``, ...) from the top layer: its
+``__getattr__`` imports :mod:`trafficval.api` on first use, never at import, and its only
+import of it is for type checkers (``if TYPE_CHECKING``). Checked below, then exempt."""
 
 
 def _module(path: Path) -> str:
@@ -101,7 +107,7 @@ def _imports() -> dict[str, set[str]]:
                     deps.add(sub if is_module.exists() else node.module)
             elif isinstance(node, ast.Import):
                 deps |= {a.name for a in node.names if a.name.startswith("trafficval")}
-        out[mod] = deps - {mod}
+        out[mod] = deps - {mod, *([LAZY_API[mod]] if mod in LAZY_API else [])}
     return out
 
 
@@ -153,3 +159,16 @@ def test_no_function_takes_more_than_20_parameters() -> None:
                 if n > MAX_PARAMETERS:
                     long.append(f"{_module(path)}.{node.name}: {n}")
     assert not long, long
+
+
+def test_the_package_imports_the_api_for_type_checkers_only() -> None:
+    """``import trafficval`` loads no layer above it: the API comes with the first use."""
+    tree = ast.parse((PACKAGE / "__init__.py").read_text(encoding="utf-8"))
+    guarded: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and getattr(node.test, "id", None) == "TYPE_CHECKING":
+            guarded |= {id(n) for stmt in node.body for n in ast.walk(stmt)}
+    imports = [n for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    upward = [n for n in imports if (n.module or "").startswith("trafficval.")]
+    assert upward and all(id(n) in guarded for n in upward)
+    assert {n.module for n in upward} == {LAZY_API["trafficval"]}

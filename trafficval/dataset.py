@@ -45,7 +45,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import pandas as pd
 import pyarrow as pa
@@ -195,6 +195,26 @@ class IngestSummary:
             ("wall time", f"{self.wall_time_s:.2f} s"),
         ]
         return out
+
+
+class StepTable(NamedTuple):
+    """What :func:`build_steps` returns: the decision-step table, its metadata, the summary.
+
+    A tuple, so ``steps, meta, summary = build_steps(...)`` unpacks it; ``table`` is the
+    DataFrame (one row per driver per decision step), ``meta`` what the step file records
+    (settings, inputs with their digests, counts, version).
+    """
+
+    table: pd.DataFrame
+    meta: dict[str, Any]
+    summary: IngestSummary
+
+    def __repr__(self) -> str:
+        files = ", ".join(f["name"] for f in self.summary.files) or "-"
+        return (
+            f"StepTable({self.summary.decision_steps:,} decision steps of "
+            f"{self.summary.drivers:,} drivers from {files})"
+        )
 
 
 class DigestMemo:
@@ -352,7 +372,7 @@ def build_steps(
     use_cache: bool | None = None,
     on_file: Callable[[str], None] | None = None,
     out: str | Path | None = None,
-) -> tuple[pd.DataFrame, dict[str, Any], IngestSummary]:
+) -> StepTable:
     """Decision-step table of NGSIM files, its metadata and the ingest summary.
 
     This is what ``trafficval ingest`` runs; the returned metadata (config,
@@ -407,7 +427,7 @@ def build_steps(
             if cached is not None:
                 if out is not None:
                     write_steps(cached[0], cached[1], out)
-                return cached
+                return StepTable(*cached)
 
         tables, labels, hits = [], [], 0
         stats = ReadStats()
@@ -461,7 +481,7 @@ def build_steps(
                 writer.submit(_write_steps_cache, steps, steps_cache, meta, out)
             if memo is not None:
                 memo.save()
-        return steps, meta, summary
+        return StepTable(steps, meta, summary)
     finally:
         hasher.shutdown(wait=True)
 

@@ -40,8 +40,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         from tqdm import tqdm
 
+        from trafficval.api import build_steps
         from trafficval.artifacts import check_output_file
-        from trafficval.dataset import build_steps
 
         check_output_file(args.out, inputs=args.paths, what="--out")
         config, _ = resolve_config(args, {"ingest": {"location": args.location}})

@@ -36,13 +36,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def body() -> int:
+        from trafficval.api import write_report
         from trafficval.artifacts import check_output_dir
-        from trafficval.report import write_report
 
         inputs = [args.results, *([args.steps] if args.steps else [])]
         check_output_dir(args.out, inputs=inputs, what="--out")
         config, _ = resolve_config(args)
-        files = write_report(args.results, args.out, steps_path=args.steps, config=config.report)
+        files = write_report(args.results, args.out, args.steps, config)
         if not args.quiet:
             print(
                 f"trafficval report -> {files.html} ({len(files.figures)} figures, "

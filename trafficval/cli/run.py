@@ -48,11 +48,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         build_parser().error("--demo and --data exclude each other")
 
     def body() -> int:
+        from trafficval.api import run, run_out
         from trafficval.artifacts import check_output_dir
-        from trafficval.pipeline import NoDataError, run
+        from trafficval.pipeline import NoDataError
 
         config, _ = resolve_config(args)  # the demo runs the real-data path: no own settings
-        out = args.out or ("reports/demo" if args.demo else "reports/us101")
+        out = run_out(args.out, demo=args.demo)
         check_output_dir(out, inputs=args.data or (), what="--out")
         t0 = time.perf_counter()
 
@@ -64,7 +65,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             from trafficval.cli.train import BarProgress
 
             summary = run(
-                config, out, data=args.data, demo=args.demo, retrain=args.retrain,
+                args.data, out, config, demo=args.demo, retrain=args.retrain,
                 seed=args.seed, on_stage=on_stage,
                 train_progress=BarProgress(args.quiet, config.train.levels),
             )  # fmt: skip

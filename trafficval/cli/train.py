@@ -124,8 +124,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def body() -> int:
+        from trafficval.api import train_levels
         from trafficval.artifacts import check_output_dir
-        from trafficval.rl.levelk import train_levels
 
         check_output_dir(args.out, what="--out")
         values = {
@@ -141,7 +141,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         }
         config, _ = resolve_config(args, values)
         bars = BarProgress(args.quiet, config.train.levels)
-        stems = train_levels(config, args.out, progress=bars)
+        stems = train_levels(args.out, config, progress=bars)
         plots: list[Path] = []
         if args.plots:
             from trafficval.report.training import write_training_plots

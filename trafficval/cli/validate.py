@@ -87,9 +87,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
 
     def body() -> int:
+        from trafficval.api import validate
         from trafficval.artifacts import check_output_file
         from trafficval.policy import find_policies
-        from trafficval.validate import validate_files, write_results
+        from trafficval.validate import write_results
 
         t0 = time.perf_counter()
         stems = find_policies(args.policies)
@@ -104,7 +105,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         def bar(models: Iterable[Policy]) -> Iterable[Policy]:
             return progress(list(models), quiet=args.quiet, desc="validate", unit="model")
 
-        val = validate_files(args.steps, args.policies, vcfg, truth_path=args.truth, progress=bar)
+        val = validate(args.steps, args.policies, vcfg, truth=args.truth, progress=bar)
         write_results(val, args.out)
         if not args.quiet:
             res = val.results

@@ -15,10 +15,8 @@ of :func:`default_sections` return, in that order: the overview, headline tables
 per-n_limit results and the data of :mod:`trafficval.report.sections`, the training
 diagnostics (reward and entropy curves the trainer saved beside the policies the
 results were made from, :mod:`trafficval.report.training`), the recovery of known
-drivers (only when the results carry ``true_level``, :mod:`trafficval.report.recovery`),
-who is which level (with the decision steps: type posteriors, the population mixture
-and ``population.csv``, :mod:`trafficval.report.population`) and the provenance.
-Pass ``sections=`` to :func:`build_report` for another page.
+drivers (only when the results carry ``true_level``, :mod:`trafficval.report.recovery`)
+and the provenance. Pass ``sections=`` to :func:`build_report` for another page.
 """
 
 from __future__ import annotations
@@ -35,7 +33,7 @@ import pandas as pd
 from trafficval import __version__
 from trafficval.artifacts import atomic_path, file_sha256, write_text_atomic
 from trafficval.config import ReportConfig, SpacesConfig
-from trafficval.dataset import read_steps
+from trafficval.dataset import StepTable, read_steps
 from trafficval.report import sections as _sections
 from trafficval.report.html import render_html, render_markdown
 from trafficval.report.model import (
@@ -46,10 +44,10 @@ from trafficval.report.model import (
     TableItem,
     config_rows,
 )
-from trafficval.report.population import population_section
 from trafficval.report.recovery import recovery_section
 from trafficval.report.training import training_diagnostics
 from trafficval.validate import (
+    Validation,
     ValidationError,
     alpha_of,
     comparisons,
@@ -121,7 +119,6 @@ def default_sections() -> list[SectionBuilder]:
         _sections.realism,
         training_diagnostics,
         recovery_section,
-        population_section,
         _sections.model_choices,
         _sections.provenance,
     ]
@@ -189,22 +186,39 @@ def _replace_manifest(out: Path, written: Sequence[Path]) -> None:
 
 
 def write_report(
-    results_path: str | Path,
+    results_path: str | Path | Validation,
     out_dir: str | Path,
     *,
     steps_path: str | Path | None = None,
     config: ReportConfig | None = None,
+    steps: StepTable | None = None,
 ) -> ReportFiles:
-    """Read a results file (and optionally the decision steps) and build the report."""
-    results, meta = read_results(results_path)
+    """Read a results file (and optionally the decision steps) and build the report.
+
+    ``results_path`` may also be a :class:`~trafficval.validate.Validation` in memory
+    (what :func:`trafficval.validate` returns), and ``steps`` the
+    :class:`~trafficval.dataset.StepTable` in memory (what :func:`trafficval.build_steps`
+    returns) instead of ``steps_path``: the same report, without the files' digests.
+    """
+    if steps is not None and steps_path is not None:
+        raise ValueError("give the decision steps as steps_path or as steps, not both")
+    if isinstance(results_path, Validation):
+        results, meta = results_path.results, results_path.metadata
+        where = "the validation"
+        inputs: dict[str, str] = {}
+    else:
+        results, meta = read_results(results_path)
+        where = str(results_path)
+        inputs = {str(results_path): file_sha256(results_path)}
     if results.empty:
         raise ValidationError(
-            f"{results_path}: the results table is empty (no driver state was compared with "
+            f"{where}: the results table is empty (no driver state was compared with "
             "any model): nothing to report"
         )
-    inputs = {str(results_path): file_sha256(results_path)}
-    steps = steps_meta = None
-    if steps_path is not None:
+    table = steps_meta = None
+    if steps is not None:
+        table, steps_meta = steps.table, steps.meta
+    elif steps_path is not None:
         digest = file_sha256(steps_path) if Path(steps_path).is_file() else None
         recorded = meta.get("inputs", {}).get("steps", {}).get("sha256")
         if digest is not None and recorded and digest != recorded:
@@ -213,12 +227,12 @@ def write_report(
                 f"(SHA-256 {digest[:12]}..., the results record {recorded[:12]}...)"
             )
         try:
-            steps, steps_meta = read_steps(steps_path)
+            table, steps_meta = read_steps(steps_path)
         except ValueError as exc:
             raise ValidationError(str(exc)) from None
         inputs[str(steps_path)] = digest or file_sha256(steps_path)
     ctx = make_context(
-        results, meta, config=config, steps=steps, steps_meta=steps_meta, inputs=inputs
+        results, meta, config=config, steps=table, steps_meta=steps_meta, inputs=inputs
     )
     return build_report(ctx, out_dir)
 
