@@ -26,6 +26,7 @@ from trafficval.validate import read_results
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 PER_LIMIT = ("levels", "uniform", "difference", "histogram")
 DATA_FIGURES = ("front_gap", "acceleration", "actions", "state_components")
+POPULATION_FIGURES = ("population_shares", "population_posteriors", "population_tracks")
 
 
 def _rows(n_drivers: int = 40, seed: int = 3) -> list[tuple[int, int, int]]:
@@ -112,8 +113,9 @@ def test_report_files(report_dir: Path) -> None:
     for lim in (1, 3, 5):
         for kind in PER_LIMIT:
             assert f"{kind}_n{lim}.png" in names
-    for kind in DATA_FIGURES:
+    for kind in (*DATA_FIGURES, *POPULATION_FIGURES):
         assert f"{kind}.png" in names
+    assert {"population.csv", "population_posteriors.csv"} <= names
     for png in report_dir.glob("*.png"):
         data = png.read_bytes()
         assert data.startswith(PNG_MAGIC)
@@ -140,7 +142,7 @@ def test_html_is_self_contained(report_dir: Path, results: tuple[Path, Path]) ->
     text = (report_dir / "index.html").read_text()
     page = _Page()
     page.feed(text)
-    assert len(page.imgs) == 3 * len(PER_LIMIT) + len(DATA_FIGURES)
+    assert len(page.imgs) == 3 * len(PER_LIMIT) + len(DATA_FIGURES) + len(POPULATION_FIGURES)
     for src in page.imgs:
         assert src.startswith("data:image/png;base64,")
         data = base64.b64decode(src.split(",", 1)[1], validate=True)
@@ -246,6 +248,6 @@ def test_page_renders_in_headless_chromium(report_dir: Path, tmp_path: Path) -> 
     ).stdout
     page = _Page()
     page.feed(dom)
-    assert len(page.imgs) == 3 * len(PER_LIMIT) + len(DATA_FIGURES)
+    assert len(page.imgs) == 3 * len(PER_LIMIT) + len(DATA_FIGURES) + len(POPULATION_FIGURES)
     assert all(s.startswith("data:image/png;base64,") for s in page.imgs)
     assert "Headline" in dom and "n_limit = 5" in dom

@@ -704,6 +704,7 @@ class DynamicPosterior:
     track: pd.DataFrame  # driver (row of the likelihood), step (1..n), t_s, one column a type
     most_likely: IntArray  # type index of the largest posterior, per track row
     changes: IntArray  # per driver: times the most likely type changed along the track
+    late: npt.NDArray[np.bool_]  # per driver: it changed after the posterior was >= confident
     changed: float  # share of drivers (>= 2 steps) whose most likely type ever changes
     changed_after_confident: float  # ... changes after the posterior was >= confident once
     confident: float
@@ -794,6 +795,7 @@ def dynamic_posterior(
         track=track,
         most_likely=best,
         changes=changes,
+        late=late,
         changed=float((changes[multi] > 0).mean()) if m else float("nan"),
         changed_after_confident=float(late[multi].mean()) if m else float("nan"),
         confident=float(confident),

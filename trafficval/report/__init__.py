@@ -15,8 +15,10 @@ of :func:`default_sections` return, in that order: the overview, headline tables
 per-n_limit results and the data of :mod:`trafficval.report.sections`, the training
 diagnostics (reward and entropy curves the trainer saved beside the policies the
 results were made from, :mod:`trafficval.report.training`), the recovery of known
-drivers (only when the results carry ``true_level``, :mod:`trafficval.report.recovery`)
-and the provenance. Pass ``sections=`` to :func:`build_report` for another page.
+drivers (only when the results carry ``true_level``, :mod:`trafficval.report.recovery`),
+who is which level (with the decision steps: type posteriors, the population mixture
+and ``population.csv``, :mod:`trafficval.report.population`) and the provenance.
+Pass ``sections=`` to :func:`build_report` for another page.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ from trafficval.report.model import (
     TableItem,
     config_rows,
 )
+from trafficval.report.population import population_section
 from trafficval.report.recovery import recovery_section
 from trafficval.report.training import training_diagnostics
 from trafficval.validate import (
@@ -119,6 +122,7 @@ def default_sections() -> list[SectionBuilder]:
         _sections.realism,
         training_diagnostics,
         recovery_section,
+        population_section,
         _sections.model_choices,
         _sections.provenance,
     ]
