@@ -54,6 +54,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "trafficval.rl.levelk",
         "trafficval.rl",
     ),
+    ("trafficval.highway",),
     ("trafficval.validate", "trafficval.observable", "trafficval.synth", "trafficval.population",
      "trafficval.recovery", "trafficval.calibration.score"),
     (
