@@ -14,6 +14,10 @@ what was made before with the same settings, and records what it did:
     :func:`ensure_trained`);
 ``<out>/results.parquet``
     the validation results, with ``true_level`` when the data have a truth table;
+``<out>/population.csv``, ``population_posteriors.csv``
+    who is which level: the population shares of the types with bootstrap intervals
+    and each driver's posterior (the report's population section,
+    :mod:`trafficval.population`, with the ``population`` settings);
 ``<out>/index.html``, ``summary.md``, figures and tables
     the report.
 
@@ -40,7 +44,7 @@ import time
 import uuid
 import warnings
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -514,6 +518,8 @@ def run(
             validation.metadata["model_traffic_sensitivity"] = traffic_sensitivity(
                 trained, policies, config, steps, truth=summary.truth
             )
+    # the population section's settings travel with the results (trafficval.report.population)
+    validation.metadata["config"]["population"] = asdict(config.population)
     write_results(validation, out_dir / "results.parquet")
     done()
 

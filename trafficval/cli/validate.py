@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Iterable, Sequence
+from dataclasses import asdict
 
 import pandas as pd
 
@@ -106,6 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return progress(list(models), quiet=args.quiet, desc="validate", unit="model")
 
         val = validate(args.steps, args.policies, vcfg, truth=args.truth, progress=bar)
+        val.metadata["config"]["population"] = asdict(config.population)  # for the report
         write_results(val, args.out)
         if not args.quiet:
             res = val.results
