@@ -8,6 +8,7 @@ from collections.abc import Sequence
 
 from trafficval.cli.common import (
     EXIT_OK,
+    HelpFormatter,
     add_config_arguments,
     print_summary,
     resolve_config,
@@ -59,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
         "same way. Optuna's TPE (or a grid) proposes the trials; each trial trains levels "
         "1..K, makes their observable models and scores them, as one Ray task.",
         epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("--data", nargs="+", required=True, metavar="FILE", help="NGSIM files")
     p.add_argument("--out", required=True, metavar="DIR", help="the search's folder")

@@ -17,6 +17,7 @@ from trafficval import __version__
 from trafficval.cli.common import (
     EXIT_BAD_INPUT,
     EXIT_OK,
+    HelpFormatter,
     add_config_arguments,
     resolve_config,
     run_guarded,
@@ -55,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Print the effective configuration (defaults < settings file < --set) as "
         "TOML, each value with its origin. Defaults and their reasons: trafficval/defaults.toml. "
         "--init FILE writes a starter settings file instead.",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
         epilog=EPILOG,
     )
     p.add_argument("--show", action="store_true", help="print the settings (the default action)")

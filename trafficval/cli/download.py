@@ -8,10 +8,18 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from trafficval.cli.common import EXIT_OK, print_summary, run_guarded
+from trafficval.cli.common import EXIT_OK, HelpFormatter, print_summary, run_guarded
 from trafficval.download import DownloadError
 
 DATASETS = ("us101",)
+
+
+EPILOG = """\
+examples:
+  trafficval download us101                 # -> data/ngsim/ (or $TRAFFICVAL_DATA)
+  trafficval download us101 --out /data/ngsim --app-token TOKEN
+  trafficval download us101 --force         # everything again, ignoring the checksums
+"""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -20,6 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(
         prog="trafficval download",
+        formatter_class=HelpFormatter,
+        epilog=EPILOG,
         description="Fetch the official NGSIM US-101 trajectories from data.transportation.gov "
         f"(Socrata dataset {dl.DATASET_ID}, Location = us-101) and write one verified CSV per "
         "study period (us101-0750am-0805am.csv, ...) that 'trafficval ingest' reads. The "

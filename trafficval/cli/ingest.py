@@ -7,6 +7,7 @@ from collections.abc import Sequence
 
 from trafficval.cli.common import (
     EXIT_OK,
+    HelpFormatter,
     add_config_arguments,
     print_summary,
     resolve_config,
@@ -14,10 +15,22 @@ from trafficval.cli.common import (
 )
 from trafficval.ingest import IngestError
 
+EPILOG = """\
+examples:
+  trafficval ingest data/ngsim/trajectories-*.txt --out steps.parquet
+  trafficval ingest tests/data/ngsim/us101_commonroad_scenes.txt.gz --out scenes.parquet
+        # the real US-101 scenes bundled with the tests
+  trafficval ingest us101-0750am-0805am.csv --no-cache --out early.parquet
+  trafficval ingest data/ngsim/*.txt --set ingest.kinematics=raw --out raw.parquet
+        # the files' own speeds instead of the smoothed ones
+"""
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="trafficval ingest",
+        formatter_class=HelpFormatter,
+        epilog=EPILOG,
         description="Read NGSIM trajectory files (FHWA whitespace .txt or data.transportation.gov "
         ".csv, plain or in .zip/.gz/.bz2) and write the decision-step table: one row per "
         "driver per 1 s step, with its state and action.",

@@ -5,13 +5,27 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from trafficval.cli.common import EXIT_OK, add_config_arguments, resolve_config, run_guarded
+from trafficval.cli.common import (
+    EXIT_OK,
+    HelpFormatter,
+    add_config_arguments,
+    resolve_config,
+    run_guarded,
+)
 from trafficval.validate import ValidationError
+
+EPILOG = """\
+examples:
+  trafficval report --results results.parquet --steps steps.parquet --out reports/mine
+  trafficval report --results results.parquet --out reports/print --set report.dpi=300
+"""
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="trafficval report",
+        formatter_class=HelpFormatter,
+        epilog=EPILOG,
         description="Write the validation report: index.html (self-contained), summary.md, "
         "the figures as PNG and the tables as CSV.",
     )

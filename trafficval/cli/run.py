@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 from trafficval.cli.common import (
     EXIT_OK,
+    HelpFormatter,
     add_config_arguments,
     print_summary,
     resolve_config,
@@ -18,10 +19,22 @@ from trafficval.cli.common import (
 from trafficval.ingest import IngestError
 from trafficval.policy import PolicyError
 
+EPILOG = """\
+examples:
+  trafficval run                          # the files in data/ngsim/ -> reports/us101/
+  trafficval run --data tests/data/ngsim/us101_commonroad_scenes.txt.gz --out reports/scenes
+  trafficval run --demo                   # offline: synthetic traffic with a known answer
+  trafficval run --data us101-*.csv --config calib/best.toml --out reports/calibrated
+  trafficval run --data us101-*.csv --set validate.models=chosen
+        # against the policy tables (the paper's literal procedure)
+"""
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="trafficval run",
+        formatter_class=HelpFormatter,
+        epilog=EPILOG,
         description="The whole job: read NGSIM files, train (or reuse) the level-k policies, "
         "make each level's observable action distribution (the level simulated, recorded "
         "through a 640 m window with NGSIM's noise, ingested like the data), validate every "
@@ -33,7 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--data", nargs="+", metavar="PATH", default=None, help="NGSIM files")
     p.add_argument("--demo", action="store_true",
-                   help="synthetic data with a known answer, on the real-data path")  # fmt: skip
+                   help="synthetic data with a known answer, on the real-data path with the "
+                   "same settings: it switches no test (validate.method, the exact KS test "
+                   "by default, is the same for real data and the demo)")  # fmt: skip
     p.add_argument("--out", default=None, metavar="reports/NAME",
                    help="report folder (default reports/us101, or reports/demo)")  # fmt: skip
     p.add_argument("--seed", type=seed_arg, default=None, help="seed (default: train.seed)")

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 from trafficval.cli.common import (
     EXIT_OK,
+    HelpFormatter,
     add_config_arguments,
     minutes_arg,
     print_summary,
@@ -22,10 +23,19 @@ from trafficval.cli.common import (
 )
 from trafficval.policy import PolicyError
 
+EPILOG = """\
+examples:
+  trafficval sim --out level0.txt --minutes 5            # the level-0 rule
+  trafficval sim --policy policies/level-2 --out run.txt --minutes 5 --envs 4
+  trafficval ingest run.txt --out run.parquet            # read back like NGSIM data
+"""
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="trafficval sim",
+        formatter_class=HelpFormatter,
+        epilog=EPILOG,
         description="Simulate ring-road traffic with every vehicle following one policy and "
         "write it as an NGSIM trajectory file (FHWA whitespace layout, feet, 10 Hz).",
     )

@@ -16,6 +16,7 @@ from typing import Any
 
 from trafficval.cli.common import (
     EXIT_OK,
+    HelpFormatter,
     add_config_arguments,
     print_summary,
     resolve_config,
@@ -24,10 +25,21 @@ from trafficval.cli.common import (
 )
 from trafficval.policy import PolicyError
 
+EPILOG = """\
+examples:
+  trafficval train --out policies                       # levels 1..3, the defaults (~2 min)
+  trafficval train --out policies --plots               # and the training curves as PNG
+  trafficval train --out quick --episodes 20 --envs 4   # a quick look
+  trafficval train --out mix --levels 2 --mixture --seed 7
+        # level k against a mixture of levels 0..k-1
+"""
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="trafficval train",
+        formatter_class=HelpFormatter,
+        epilog=EPILOG,
         description="Train level-1..K driver policies: level k is the best response "
         "(Jaakkola-Singh-Jordan learner) to traffic of level k-1 drivers, level 0 being "
         "the fixed rule. Writes OUT/level-k.npz/.json and training diagnostics beside them.",

@@ -11,6 +11,7 @@ import pandas as pd
 
 from trafficval.cli.common import (
     EXIT_OK,
+    HelpFormatter,
     add_config_arguments,
     progress,
     resolve_config,
@@ -19,10 +20,22 @@ from trafficval.cli.common import (
 from trafficval.policy import Policy, PolicyError
 from trafficval.validate import ValidationError
 
+EPILOG = """\
+examples:
+  trafficval validate --steps steps.parquet --policies policies --out results.parquet
+        # against the policy tables (the actions the drivers choose)
+  trafficval validate --steps steps.parquet --policies reports/us101/models --out res.parquet
+        # against a run's observable models (what `trafficval run` tests)
+  trafficval validate --steps syn.parquet --policies policies --truth synthetic/truth.csv \\
+        --out results.parquet --n-limit 3 5 --set validate.alpha=0.01
+"""
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="trafficval validate",
+        formatter_class=HelpFormatter,
+        epilog=EPILOG,
         description="Compare every driver's actions in every visited state with each "
         "policy (and the uniform baseline) by a discrete Kolmogorov-Smirnov test, and write "
         "the results table: one row per driver x state x model x n_limit.",
