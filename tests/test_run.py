@@ -58,6 +58,12 @@ def test_demo_runs_end_to_end_and_recovers_the_known_drivers(
     assert (out / "realism.csv").is_file() and (out / "realism.png").is_file()
     page = (out / "index.html").read_text()
     assert "SYNTHETIC" in page and "Recovery of known drivers" in page
+    # the folder: its files listed, the synthetic recording gzipped, no absolute paths
+    assert "synthetic/" in (out / "README.txt").read_text()
+    assert [p.name for p in (out / "synthetic").glob("synthetic-us101.txt*")] == [
+        "synthetic-us101.txt.gz"
+    ]
+    assert str(tmp_path) not in (out / "summary.md").read_text()
     # a second run reuses the trained policies and gives bit-identical results
     assert main(["run", "--demo", "--out", str(out), *quick]) == 0
     assert "reused" in capsys.readouterr().out

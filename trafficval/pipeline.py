@@ -31,8 +31,8 @@ instead (the paper's literal procedure).
 
 ``--demo`` first writes synthetic traffic from a known mixture of the level-0..3
 drivers, recorded the same way (:mod:`trafficval.synth`), into ``<out>/synthetic/``
-and runs the real-data path on it, so the report carries the recovery proof of
-exactly what users run on real data.
+(gzipped, :func:`compressed`) and runs the real-data path on it, so the report
+carries the recovery proof of exactly what users run on real data.
 """
 
 from __future__ import annotations
@@ -389,6 +389,33 @@ def chosen_summary(results: Any) -> list[dict[str, Any]]:
     return rows
 
 
+def compressed(path: Path) -> Path:
+    """The demo's synthetic file, gzipped: ``path`` if it is, else ``path.gz`` made from it.
+
+    The windowed recording (``synth.window_m > 0``, the default) is written gzipped;
+    the whole ring (``synth.window_m = 0``) as text, hundreds of MB for the default
+    demo: it is compressed as the recording is (level 1, no name or time in the header,
+    so the same run gives the same bytes) and the text removed. A text file of that name
+    left in the folder by an earlier run is removed too.
+    """
+    import gzip
+
+    from trafficval.artifacts import atomic_path
+
+    text = path.with_name(path.name.removesuffix(".gz"))
+    if path.name.endswith(".gz"):
+        if text != path and text.is_file():
+            text.unlink()
+        return path
+    target = path.with_name(path.name + ".gz")
+    with atomic_path(target) as tmp:
+        with open(path, "rb") as src, open(tmp, "wb") as raw:
+            with gzip.GzipFile(filename="", fileobj=raw, mode="wb", compresslevel=1, mtime=0) as gz:
+                shutil.copyfileobj(src, gz, 1 << 20)
+    path.unlink()
+    return target
+
+
 def _add_level0(directory: Path, config: Config) -> None:
     """Save the level-0 rule beside the trained levels (it drives part of the demo).
 
@@ -462,7 +489,7 @@ def run(
             config,
             seed=config.train.seed + 1,
         )
-        summary.data, summary.truth = [syn.trajectories], syn.truth
+        summary.data, summary.truth = [compressed(Path(syn.trajectories))], syn.truth
         done()
     else:
         paths = [Path(p) for p in data] if data else find_data()

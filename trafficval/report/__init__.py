@@ -134,9 +134,11 @@ def build_report(
     *,
     sections: Sequence[SectionBuilder] | None = None,
 ) -> ReportFiles:
-    """Render every section and write the page, the Markdown, the PNGs and the CSVs."""
+    """Render every section and write the page, the Markdown, the PNGs, the CSVs and
+    ``README.txt`` (what each file of the folder is)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    ctx = dataclasses.replace(ctx, out_dir=out)
     built: list[Section] = []
     for builder in sections if sections is not None else default_sections():
         built += builder(ctx)
@@ -159,8 +161,79 @@ def build_report(
     html_path, md_path = out / "index.html", out / "summary.md"
     write_text_atomic(html_path, render_html(ctx.config.title, subtitle, built))
     write_text_atomic(md_path, render_markdown(ctx.config.title, subtitle, built))
-    _replace_manifest(out, [html_path, md_path, *figures, *tables])
+    readme = out / README_NAME
+    write_text_atomic(readme, folder_readme(out, built))
+    _replace_manifest(out, [html_path, md_path, readme, *figures, *tables])
     return ReportFiles(out, html_path, md_path, figures, tables)
+
+
+README_NAME = "README.txt"
+"""The list of a report folder's files, written beside them."""
+
+RUN_FILES: tuple[tuple[str, str], ...] = (
+    (
+        "steps.parquet",
+        "the decision-step table: one row per driver per 1 s step, its state "
+        "and action (trafficval ingest; read with trafficval.dataset.read_steps)",
+    ),
+    (
+        "results.parquet",
+        "the validation results: one row per driver, state, model and "
+        "n_limit, with the settings and inputs (trafficval validate; "
+        "trafficval.validate.read_results)",
+    ),
+    (
+        "policies/",
+        "the trained level-k policies (level-k.npz + .json: pi(a|s), visits, "
+        "settings) and their training diagnostics (trafficval train)",
+    ),
+    (
+        "models/",
+        "each level's observable action distribution, the models the drivers were "
+        "tested against (the level simulated, recorded like NGSIM and ingested), and their "
+        "recording",
+    ),
+    (
+        "synthetic/",
+        "the demo's synthetic NGSIM file (gzipped), truth.csv (each driver's "
+        "generating level) and its metadata",
+    ),
+)
+"""What ``trafficval run`` writes beside the report, described when present."""
+
+
+def folder_readme(out: Path, sections: Sequence[Section]) -> str:
+    """``README.txt``: every file the report wrote into ``out`` and what it is."""
+    import textwrap
+
+    def first_sentence(text: str, title: str) -> str:
+        head = text.split(". ")[0].strip().rstrip(".") or title
+        return textwrap.shorten(head, 160, placeholder=" ...")
+
+    entries: list[tuple[str, str]] = [
+        ("index.html", "the report, self-contained (figures embedded): open it in a browser"),
+        ("summary.md", "the same text and tables in Markdown, the figures linked"),
+        (README_NAME, "this list"),
+    ]
+    figures = [(f"{f.name}.png", first_sentence(f.caption, sec.title)) for sec in sections
+               for f in sec.figures]  # fmt: skip
+    tables = [(f"{t.name}.csv", first_sentence(t.caption, sec.title)) for sec in sections
+              for t in [*sec.tables, *sec.extra_csv] if t.csv]  # fmt: skip
+    run = [(name, what) for name, what in RUN_FILES if (out / name.rstrip("/")).exists()]
+    width = max(len(n) for n, _ in [*entries, *figures, *tables, *run]) + 2
+    lines = [f"What the files of this folder are (trafficval {__version__}).", ""]
+    for title, rows in (("", entries), ("Figures (PNG, as in the report):", figures),
+                        ("Tables (CSV, full precision):", tables),
+                        ("Made by trafficval run:", run)):  # fmt: skip
+        if not rows:
+            continue
+        if title:
+            lines += ["", title]
+        for name, what in rows:
+            text = textwrap.wrap(what, 88 - width - 2) or [""]
+            lines.append(f"  {name:<{width}}{text[0]}")
+            lines += [f"  {'':<{width}}{more}" for more in text[1:]]
+    return "\n".join(lines) + "\n"
 
 
 MANIFEST = ".trafficval-report.json"
@@ -242,6 +315,7 @@ def write_report(
 
 
 __all__ = [
+    "README_NAME",
     "FigureItem",
     "ReportContext",
     "ReportFiles",
@@ -251,6 +325,7 @@ __all__ = [
     "build_report",
     "config_rows",
     "default_sections",
+    "folder_readme",
     "make_context",
     "write_report",
 ]

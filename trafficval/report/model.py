@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import pandas as pd
@@ -66,6 +67,24 @@ class ReportContext:
     steps: pd.DataFrame | None = None
     steps_meta: dict[str, Any] | None = None
     inputs: dict[str, str] = field(default_factory=dict)  # report input file -> SHA-256
+    out_dir: Path | None = None  # the report's folder (build_report sets it): paths shown
+
+    def shown_path(self, path: str | Path) -> str:
+        """``path`` as the report shows it: relative to the report's folder when inside it
+        (a run's files); an absolute path elsewhere relative to the working folder when
+        inside that; else as recorded (a relative path is the one its command was given)."""
+        p = Path(path)
+        if self.out_dir is not None:
+            try:
+                return p.resolve().relative_to(self.out_dir.resolve()).as_posix()
+            except (ValueError, OSError):
+                pass
+        if p.is_absolute():
+            try:
+                return p.relative_to(Path.cwd()).as_posix()
+            except ValueError:
+                pass
+        return str(p)
 
     @property
     def n_limits(self) -> list[int]:

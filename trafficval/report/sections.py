@@ -141,9 +141,23 @@ def headline_tables(ctx: ReportContext) -> list[Section]:
     ]
     comp_item = TableItem("comparisons_wide", "Model - uniform, per driver", comp_t, csv=False)
     csv = [
-        TableItem("headline", "", ctx.headline),
-        TableItem("comparisons", "", ctx.comparisons),
-        TableItem("summary", "", ctx.summary),
+        TableItem(
+            "headline",
+            "Per n_limit, set (all, common) and model: drivers, compared "
+            "and modelled states, pooled, mean and median % modelled",
+            ctx.headline,
+        ),
+        TableItem(
+            "comparisons",
+            "Each model against uniform per driver: mean difference "
+            "(pp), shares of drivers better and worse",
+            ctx.comparisons,
+        ),
+        TableItem(
+            "summary",
+            "Per driver, n_limit and model: compared and modelled states and the % modelled",
+            ctx.summary,
+        ),
     ]
     return [Section("headline", "Headline", paras, tables=[*per, comp_item], extra_csv=csv)]
 
@@ -492,23 +506,26 @@ def provenance(ctx: ReportContext) -> list[Section]:
     if ctx.spaces is not None:
         rows += [(f"spaces.{k}", v) for k, v in config_rows(dataclasses.asdict(ctx.spaces))]
     rows += [(f"report.{k}", v) for k, v in config_rows(ctx.config)]
-    files = [(path, "SHA-256", sha) for path, sha in ctx.inputs.items()]
+    shown = ctx.shown_path
+    files = [(shown(path), "SHA-256", sha) for path, sha in ctx.inputs.items()]
     inputs = m.get("inputs", {})
     if "steps" in inputs:
         st = inputs["steps"]
         sha = st.get("sha256")
-        if any(row[2] == sha for row in files):  # the report read the same step file
+        if sha is not None and any(row[2] == sha for row in files):  # the same step file
             files = [(f"{f} (the results' steps)" if h == sha else f, a, h) for f, a, h in files]
+        elif st.get("path"):
+            files.append((f"steps: {shown(st['path'])}", "SHA-256", sha))
         else:
-            files.append((f"steps: {st.get('path')}", "SHA-256", sha))
+            files.append(("steps: (in memory)", "", ""))
         for f in st.get("metadata", {}).get("inputs", []) or []:
             algo = "BLAKE2b-256" if "blake2b" in f else "SHA-256"  # older ingests: SHA-256
             files.append((f"  NGSIM: {f.get('name')}", algo, f.get("blake2b", f.get("sha256"))))
     for p in inputs.get("policies", []):
-        files.append((f"policy: {p.get('path')}", "SHA-256", p.get("sha256")))
+        files.append((f"policy: {shown(p.get('path', ''))}", "SHA-256", p.get("sha256")))
     if "truth" in inputs:
         t = inputs["truth"]
-        files.append((f"truth: {t.get('path')}", "SHA-256", t.get("sha256")))
+        files.append((f"truth: {shown(t.get('path', ''))}", "SHA-256", t.get("sha256")))
     if not files:
         files.append(("(no input files recorded)", "", ""))
     tables = [
