@@ -10,9 +10,11 @@ scalar and the batch entry points.
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numba as nb
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import ArrayLike, NDArray
@@ -627,9 +629,10 @@ _STATISTICS = ("prob", "llr", "chisq")
 #: Relative slack of "at least as extreme" (the reference enumeration's convention).
 _REL_TIE = 1e-7
 _ABS_TIE = 1e-12
-#: Outcomes enumerated at most per sample size; beyond, Monte Carlo (C(n + 6, 6) for K = 7:
-#: n = 20 has 230,230 outcomes).
-MAX_OUTCOMES = 250_000
+#: Outcomes summed exactly at most per sample size; beyond, Monte Carlo. C(n + 6, 6) for
+#: K = 7: every n <= 100 is exact (1,705,904,746 outcomes at n = 100, which the pruned
+#: enumeration of :func:`multinomial_test` sums in a few milliseconds).
+MAX_OUTCOMES = math.comb(106, 6)
 
 
 @dataclass(frozen=True)
@@ -642,6 +645,8 @@ class MultinomialResult:
     standard_error: float | NDArray[np.float64]  # 0 for exact values
 
 
+# The readable definition: every outcome listed, its statistic computed, the extreme ones
+# summed. The compiled kernels below must equal it (tests/test_multinomial.py).
 @lru_cache(maxsize=32)
 def _outcomes(n: int, k: int) -> NDArray[np.float64]:
     """Every vector of ``k`` non-negative integers summing to ``n`` (stars and bars), as
@@ -680,6 +685,330 @@ def _extreme(
     return s >= s_obs * (1.0 - _REL_TIE) - _ABS_TIE
 
 
+def _multinomial_reference(
+    counts: NDArray[np.int64], pmf: NDArray[np.float64], statistic: str
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Statistic and exact p-value per row by listing every outcome (slow; for the tests)."""
+    stat, pval = np.empty(len(counts)), np.empty(len(counts))
+    for i, (x, p) in enumerate(zip(counts, pmf, strict=True)):
+        table = _outcomes(int(x.sum()), x.size)
+        s_obs = _statistics(x.astype(np.float64)[None, :], p, statistic)
+        minus_logp = _statistics(table, p, "prob")
+        s = minus_logp if statistic == "prob" else _statistics(table, p, statistic)
+        pval[i] = min(1.0, float(np.exp(-minus_logp)[_extreme(s, s_obs, statistic)].sum()))
+        stat[i] = float(np.exp(-s_obs[0])) if statistic == "prob" else float(s_obs[0])
+    return stat, pval
+
+
+# The compiled kernels. An outcome's statistic is a sum over categories of one term per
+# category, ``s_k(y_k)``, so per row a table of ``s_k(y)`` and of the log-probability terms
+# ``y log p_k - log y!`` for y = 0..n is all they need.
+@nb.njit(cache=True, nogil=True)
+def _mn_prepare(
+    x: NDArray[np.int64],
+    p: NDArray[np.float64],
+    kind: int,
+    lg: NDArray[np.float64],
+    s: NDArray[np.float64],
+    lp: NDArray[np.float64],
+    pa: NDArray[np.float64],
+    order: NDArray[np.int64],
+) -> tuple[int, int, float, float, bool]:
+    """Tables of one row over its categories of positive probability, sorted by ``p``
+    ascending (fewest straddling subtrees first): ``s[j, y]``, ``lp[j, y]``, ``pa[j]``
+    (the normalised pmf); ``order`` is work space. Returns (categories, n, observed
+    statistic sum, observed log-term sum, impossible: a count in a category of
+    probability 0)."""
+    n = 0
+    tot = 0.0
+    for k in range(x.size):
+        n += x[k]
+        tot += p[k]
+    for k in range(x.size):  # insertion sort: np.argsort allocates, 1 us a row
+        v, j = p[k], k
+        while j > 0 and p[order[j - 1]] > v:
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = k
+    m = 0
+    s_obs = 0.0
+    l_obs = 0.0
+    impossible = False
+    for kk in range(x.size):
+        k = order[kk]
+        q = p[k] / tot
+        if q <= 0.0:
+            if x[k] > 0:
+                impossible = True
+            continue
+        pa[m] = q
+        lq = math.log(q)
+        e = n * q
+        for y in range(n + 1):
+            lp[m, y] = y * lq - lg[y]
+            if kind == 0:
+                s[m, y] = -lp[m, y]
+            elif kind == 1:
+                s[m, y] = 2.0 * y * math.log(y / e) if y > 0 else 0.0
+            else:
+                s[m, y] = (y - e) * (y - e) / e
+        s_obs += s[m, x[k]]
+        l_obs += lp[m, x[k]]
+        m += 1
+    return m, n, s_obs, l_obs, impossible
+
+
+@nb.njit(cache=True, nogil=True)
+def _mn_threshold(kind: int, s_obs: float) -> float:
+    """Smallest statistic sum counted as at least as extreme (the reference's ties)."""
+    if kind == 0:  # -log P(y) >= -log P(x) - log(1 + 1e-7)
+        return s_obs - math.log1p(_REL_TIE)
+    return s_obs * (1.0 - _REL_TIE) - _ABS_TIE
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _mn_below(
+    s: NDArray[np.float64], t: NDArray[np.float64], j: int, r: int, m: int, thr: float
+) -> tuple[int, int]:
+    """The interval [a, b] where ``f(y) = s[j, y] + t[j + 1, r - y] < thr`` (a > b: none),
+    for ``f`` convex on 0..r with minimum at ``m``: two binary searches."""
+    if s[j, m] + t[j + 1, r - m] >= thr:
+        return 1, 0
+    lo, hi = 0, m
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if s[j, mid] + t[j + 1, r - mid] < thr:
+            hi = mid
+        else:
+            lo = mid + 1
+    a = lo
+    lo, hi = m, r
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if s[j, mid] + t[j + 1, r - mid] < thr:
+            lo = mid
+        else:
+            hi = mid - 1
+    return a, lo
+
+
+@nb.njit(cache=True, nogil=True)
+def _mn_binomial_row(
+    low: NDArray[np.float64],
+    up: NDArray[np.float64],
+    lg: NDArray[np.float64],
+    pa: NDArray[np.float64],
+    tot: NDArray[np.float64],
+    j: int,
+    r: int,
+) -> None:
+    """Cumulative sums from below and from above of Binomial(r, pa[j] / tot[j]): the
+    shares of a subtree's mass falling to each count of category j. Terms by the ratio
+    recurrence outward from the mode (one exp per row)."""
+    q, q1 = pa[j] / tot[j], tot[j + 1] / tot[j]
+    ratio = q / q1
+    mode = min(r, int((r + 1) * q))
+    tm = math.exp(lg[r] - lg[mode] - lg[r - mode] + mode * math.log(q) + (r - mode) * math.log(q1))
+    t = tm
+    up[j, r, mode] = tm
+    for y in range(mode, r):
+        t *= (r - y) / (y + 1.0) * ratio
+        up[j, r, y + 1] = t
+    t = tm
+    for y in range(mode, 0, -1):
+        t *= y / ((r - y + 1.0) * ratio)
+        up[j, r, y - 1] = t
+    acc = 0.0
+    for y in range(r + 1):
+        acc += up[j, r, y]
+        low[j, r, y] = acc
+    acc = 0.0
+    for y in range(r, -1, -1):
+        acc += up[j, r, y]
+        up[j, r, y] = acc
+
+
+@nb.njit(cache=True, nogil=True)
+def _mn_exact(
+    counts: NDArray[np.int64],
+    pmf: NDArray[np.float64],
+    kind: int,
+    stat: NDArray[np.float64],
+    pval: NDArray[np.float64],
+) -> None:
+    """Exact p-values of every row by a pruned enumeration of the outcomes.
+
+    The outcomes of a row form a tree: depth j fixes the count of category j, a node at
+    depth j with ``r`` draws left holds every outcome with that prefix, and its mass is
+    ``n! / (prod y_k! r!) prod p_k^y_k T_j^r`` (``T_j`` the probability of categories
+    >= j). ``mn[j, r]`` and ``mx[j, r]`` are the least and largest statistic sum of the
+    categories >= j over the compositions of ``r`` (a dynamic programme): a child whose
+    least sum reaches the threshold is extreme as a whole (its mass is added), one whose
+    largest does not is not (skipped), only the others are opened. Each term ``s_k`` is
+    convex in its count and so are ``mn`` and ``mx`` in ``r`` (an infimal convolution
+    of convex terms; a maximum at a vertex), so the children of each kind form
+    intervals, found by binary search, and the mass of the wholly extreme ones is read
+    from cumulative binomial sums. Every added mass is positive: tiny p-values keep their
+    relative accuracy. A row of n outcomes visits about ``n^3.5 / 50`` nodes instead of
+    ``C(n + 6, 6)`` outcomes (n = 100: ~30,000 instead of 1.7e9).
+    """
+    t_rows, k_all = counts.shape
+    nmax = 0
+    for i in range(t_rows):
+        n = 0
+        for k in range(k_all):
+            n += counts[i, k]
+        nmax = max(nmax, n)
+    w = nmax + 1
+    lg = np.empty(w)
+    for y in range(w):
+        lg[y] = math.lgamma(y + 1.0)
+    s, lp = np.empty((k_all, w)), np.empty((k_all, w))
+    tail, mn, mx = np.empty((k_all, w)), np.empty((k_all, w)), np.empty((k_all, w))
+    amn, amx = np.zeros((k_all, w), np.int64), np.zeros((k_all, w), np.int64)
+    low, up = np.empty((k_all, w, w)), np.empty((k_all, w, w))
+    done = np.zeros((k_all, w), np.bool_)
+    pa, tot = np.empty(k_all), np.empty(k_all + 1)
+    order, rem = np.empty(k_all, np.int64), np.empty(k_all, np.int64)
+    cur, end1 = np.empty(k_all, np.int64), np.empty(k_all, np.int64)
+    beg2, end2 = np.empty(k_all, np.int64), np.empty(k_all, np.int64)
+    ssum, lsum = np.empty(k_all), np.empty(k_all)
+    for i in range(t_rows):
+        m, n, s_obs, l_obs, impossible = _mn_prepare(counts[i], pmf[i], kind, lg, s, lp, pa, order)
+        if kind == 0:
+            stat[i] = 0.0 if impossible else math.exp(lg[n] + l_obs)
+        else:
+            stat[i] = np.inf if impossible else s_obs
+        if impossible:
+            pval[i] = 0.0
+            continue
+        if m == 1:
+            pval[i] = 1.0
+            continue
+        thr = _mn_threshold(kind, s_obs)
+        tot[m] = 0.0
+        for j in range(m - 1, -1, -1):
+            tot[j] = tot[j + 1] + pa[j]
+        for j in range(m):
+            lt = math.log(tot[j])
+            for r in range(n + 1):
+                tail[j, r] = r * lt - lg[r]
+                done[j, r] = False
+        for r in range(n + 1):
+            mn[m - 1, r] = s[m - 1, r]
+            mx[m - 1, r] = s[m - 1, r]
+        for j in range(m - 2, -1, -1):
+            for r in range(n + 1):
+                vmin, vmax, wmin = np.inf, -np.inf, np.inf
+                imin, iw = 0, 0
+                for y in range(r + 1):
+                    v = s[j, y] + mn[j + 1, r - y]
+                    if v < vmin:
+                        vmin, imin = v, y
+                    v = s[j, y] + mx[j + 1, r - y]
+                    vmax = max(vmax, v)
+                    if v < wmin:
+                        wmin, iw = v, y
+                mn[j, r], mx[j, r], amn[j, r], amx[j, r] = vmin, vmax, imin, iw
+        lgn = lg[n]
+        acc = 0.0
+        d = 0
+        rem[0], ssum[0], lsum[0] = n, 0.0, 0.0
+        enter = True
+        while d >= 0:
+            if enter:  # a node that straddles the threshold (or the root)
+                enter = False
+                r = rem[d]
+                a, b = _mn_below(s, mn, d, r, amn[d, r], thr - ssum[d])
+                if a > b:  # everything extreme (the root, or a rounding tie)
+                    acc += math.exp(lsum[d] + lgn + tail[d, r])
+                    d -= 1
+                    continue
+                if a > 0 or b < r:
+                    if not done[d, r]:
+                        _mn_binomial_row(low, up, lg, pa, tot, d, r)
+                        done[d, r] = True
+                    part = (low[d, r, a - 1] if a > 0 else 0.0) + (
+                        up[d, r, b + 1] if b < r else 0.0
+                    )
+                    acc += math.exp(lsum[d] + lgn + tail[d, r]) * part
+                if d == m - 2:  # the children are single outcomes: all decided
+                    d -= 1
+                    continue
+                c, e = _mn_below(s, mx, d, r, amx[d, r], thr - ssum[d])
+                cur[d] = a - 1
+                if c > e:
+                    end1[d], beg2[d], end2[d] = b, r + 1, r
+                else:
+                    end1[d], beg2[d], end2[d] = max(c, a) - 1, min(e, b) + 1, b
+            y = cur[d] + 1
+            if y > end1[d]:
+                y = max(y, beg2[d])
+                if y > end2[d]:
+                    d -= 1
+                    continue
+            cur[d] = y
+            rem[d + 1] = rem[d] - y
+            ssum[d + 1] = ssum[d] + s[d, y]
+            lsum[d + 1] = lsum[d] + lp[d, y]
+            d += 1
+            enter = True
+        pval[i] = min(acc, 1.0)
+
+
+@nb.njit(cache=True, nogil=True)
+def _mn_monte_carlo(
+    counts: NDArray[np.int64],
+    pmf: NDArray[np.float64],
+    kind: int,
+    n_resamples: int,
+    gen: np.random.Generator,
+    stat: NDArray[np.float64],
+    pval: NDArray[np.float64],
+    err: NDArray[np.float64],
+) -> None:
+    """Monte Carlo p-values: ``n_resamples`` multinomial draws per row (sequential
+    binomials from ``gen``, which they advance), the share at least as extreme."""
+    t_rows, k_all = counts.shape
+    for i in range(t_rows):
+        n = 0
+        for k in range(k_all):
+            n += counts[i, k]
+        lg = np.empty(n + 1)
+        for y in range(n + 1):
+            lg[y] = math.lgamma(y + 1.0)
+        s, lp = np.empty((k_all, n + 1)), np.empty((k_all, n + 1))
+        pa, order = np.empty(k_all), np.empty(k_all, np.int64)
+        m, n, s_obs, l_obs, impossible = _mn_prepare(counts[i], pmf[i], kind, lg, s, lp, pa, order)
+        if kind == 0:
+            stat[i] = 0.0 if impossible else math.exp(lg[n] + l_obs)
+        else:
+            stat[i] = np.inf if impossible else s_obs
+        if impossible or m == 1:
+            pval[i], err[i] = (0.0 if impossible else 1.0), 0.0
+            continue
+        thr = _mn_threshold(kind, s_obs)
+        cond = np.empty(m)
+        rest = 1.0
+        for j in range(m):
+            cond[j] = min(1.0, pa[j] / rest) if rest > 0 else 1.0
+            rest -= pa[j]
+        hits = 0
+        for _ in range(n_resamples):
+            r = n
+            v = 0.0
+            for j in range(m - 1):
+                y = gen.binomial(r, cond[j]) if r > 0 else 0
+                v += s[j, y]
+                r -= y
+            v += s[m - 1, r]
+            if v >= thr:
+                hits += 1
+        pv = hits / n_resamples
+        pval[i] = pv
+        err[i] = math.sqrt(max(pv * (1.0 - pv), 1.0 / n_resamples) / n_resamples)
+
+
 def multinomial_test(
     counts: ArrayLike,
     pmf: ArrayLike,
@@ -695,36 +1024,61 @@ def multinomial_test(
     change with an arbitrary relabelling. These tests rank outcomes by a symmetric
     statistic: ``"prob"`` the exact multinomial test (outcomes no more probable than the
     observed one), ``"llr"`` the likelihood-ratio statistic G = 2 sum x ln(x / (n p)),
-    ``"chisq"`` Pearson's X^2. The p-value is exact, by enumerating every outcome of the
-    same n, while there are at most ``max_outcomes`` of them; beyond, a Monte Carlo value
-    from ``n_resamples`` draws with its standard error.
+    ``"chisq"`` Pearson's X^2. The p-value is exact, the sum of the probabilities of
+    every outcome of the same n at least as extreme, while there are at most
+    ``max_outcomes`` of them; beyond, a Monte Carlo value from ``n_resamples`` draws with
+    its standard error.
 
     Parameters
     ----------
     counts : array_like of int, shape (K,) or (T, K)
-        Observed counts (a batch: one test per row).
+        Observed counts (a batch: one test per row); every row needs ``n >= 1``.
     pmf : array_like, shape (K,) or (T, K)
-        The null distribution (entries >= 0, summing to 1).
+        The null distribution (entries >= 0, summing to 1 within ``PMF_SUM_TOL``; it is
+        normalised).
     statistic : {"prob", "llr", "chisq"}
         The ordering of the outcomes.
     max_outcomes : int
-        Largest enumeration per sample size.
+        Largest number of outcomes, ``C(n + K - 1, K - 1)``, of a sample size whose
+        p-value is exact (the default makes every ``n <= 100`` exact for K = 7).
     n_resamples : int
-        Monte Carlo draws where the enumeration is too large.
+        Monte Carlo draws per test where the outcomes are more.
     rng : numpy.random.Generator, optional
-        The Monte Carlo stream (required for reproducibility; default a fresh one).
+        The Monte Carlo stream: the draws advance it, so the same generator state gives
+        the same p-values (default a fresh, unseeded one). Unused when every test is
+        exact.
 
     Returns
     -------
     MultinomialResult
         ``statistic`` (the probability of the observed outcome for ``"prob"``, G or X^2
-        otherwise), ``pvalue``, ``method`` and ``standard_error``; floats for one test,
+        otherwise), ``pvalue``, ``method`` (``"exact"``, or ``"monte-carlo"`` if any
+        test is) and ``standard_error`` (0 for exact p-values); floats for one test,
         arrays for a batch.
 
     Raises
     ------
     ValueError
-        On a bad statistic, counts or pmf (as :func:`discrete_ks`).
+        On a bad statistic, counts or pmf (as :func:`discrete_ks`), or
+        ``max_outcomes``/``n_resamples`` below 1.
+    TypeError
+        If ``rng`` is not a :class:`numpy.random.Generator`.
+
+    Notes
+    -----
+    "At least as extreme" follows the reference enumeration (tests/data/README.md):
+    ``P(y) <= P(x) (1 + 1e-7)`` for ``"prob"``, ``G(y) >= G(x) (1 - 1e-7) - 1e-12`` and
+    likewise for X^2, so that ties up to rounding count. Categories of probability 0
+    take no draws; a count in one makes the outcome impossible (p-value 0).
+
+    The exact value is summed by a compiled, pruned enumeration: the outcomes form a
+    tree over the categories, and a subtree whose least (largest) statistic already is
+    (is not) extreme is added whole (skipped), its mass a binomial term; each statistic
+    is a sum of convex per-category terms, so these subtrees come in intervals found by
+    binary search. It visits a small fraction of the outcomes (for n = 100, K = 7 about
+    30,000 nodes of 1.7e9 outcomes, a few ms), and every term is positive, so tiny
+    p-values keep their relative accuracy. The Monte Carlo draws are made in compiled
+    code from ``rng`` itself.
 
     References
     ----------
@@ -744,36 +1098,31 @@ def multinomial_test(
         raise ValueError(f"statistic must be one of {_STATISTICS}, got {statistic!r}")
     if max_outcomes < 1 or n_resamples < 1:
         raise ValueError("max_outcomes and n_resamples must be >= 1")
+    if rng is not None and not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     c_in = np.asarray(counts)
     single = c_in.ndim == 1
     c, p = _validate(np.atleast_2d(c_in), pmf)
     t, k = c.shape
-    stat = np.empty(t)
-    pval = np.empty(t)
-    err = np.zeros(t)
-    exact = True
-    gen = rng if rng is not None else np.random.default_rng()
+    kind = _STATISTICS.index(statistic)
     n_all = c.sum(axis=1)
-    for n in np.unique(n_all):  # one outcome table per sample size
-        rows = np.flatnonzero(n_all == n)
-        m = int(special.comb(int(n) + k - 1, k - 1, exact=True))
-        table = _outcomes(int(n), k) if m <= max_outcomes else None
-        for i in rows:
-            x = c[i].astype(np.float64)[None, :]
-            s_obs = _statistics(x, p[i], statistic)
-            if table is not None:
-                minus_logp = _statistics(table, p[i], "prob")
-                s = minus_logp if statistic == "prob" else _statistics(table, p[i], statistic)
-                pv = float(np.exp(-minus_logp)[_extreme(s, s_obs, statistic)].sum())
-            else:
-                exact = False
-                draws = gen.multinomial(int(n), p[i], size=n_resamples).astype(np.float64)
-                hit = _extreme(_statistics(draws, p[i], statistic), s_obs, statistic)
-                pv = float(hit.mean())
-                err[i] = float(np.sqrt(max(pv * (1 - pv), 1.0 / n_resamples) / n_resamples))
-            pval[i] = min(1.0, pv)
-            stat[i] = float(np.exp(-s_obs[0])) if statistic == "prob" else float(s_obs[0])
-    method = "exact" if exact else "monte-carlo"
+    sizes, inv = np.unique(n_all, return_inverse=True)
+    small = np.array([math.comb(int(v) + k - 1, k - 1) <= max_outcomes for v in sizes])
+    exact = small[inv.ravel()]
+    stat, pval, err = np.empty(t), np.empty(t), np.zeros(t)
+    parts = [(np.flatnonzero(exact), True), (np.flatnonzero(~exact), False)]
+    for rows, is_exact in parts:
+        if rows.size == 0:
+            continue
+        cs, ps = np.ascontiguousarray(c[rows]), np.ascontiguousarray(p[rows])
+        st, pv, se = np.empty(rows.size), np.empty(rows.size), np.zeros(rows.size)
+        if is_exact:
+            _mn_exact(cs, ps, kind, st, pv)
+        else:
+            gen = rng if rng is not None else np.random.default_rng()
+            _mn_monte_carlo(cs, ps, kind, int(n_resamples), gen, st, pv, se)
+        stat[rows], pval[rows], err[rows] = st, pv, se
+    method = "exact" if exact.all() else "monte-carlo"
     if single:
         return MultinomialResult(float(stat[0]), float(pval[0]), method, float(err[0]))
     return MultinomialResult(stat, pval, method, err)
