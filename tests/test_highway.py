@@ -11,6 +11,7 @@ step, and the errors of :func:`use_policies` name the folder or file.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Iterator
 from pathlib import Path
@@ -252,19 +253,22 @@ def test_thirty_level_k_vehicles_in_highway_v0_follow_their_policies(tmp_path: P
     assert lane_changes >= 10
 
 
-def test_seeded_traffic_repeats_itself(tmp_path: Path) -> None:
+def test_seeded_traffic_repeats_itself_and_recording_changes_nothing() -> None:
+    """Two runs with the same seeds make the same decisions, the second with highway-env's
+    trajectory recording on (it copies every vehicle every frame with ``create_from``)."""
     runs = []
-    for _ in range(2):
+    for show in (False, True):
         use_policies({0: None, 2: _stochastic(SPACES)}, seed=11)
-        env = _highway(10)
+        env = _highway(10, show_trajectories=show)
         env.reset(seed=5)
         for _ in range(4):
             env.step(1)
-        runs.append(
-            [(v.level, d.state, d.action, d.accel_mps2) for v in env.unwrapped.road.vehicles
-             if isinstance(v, LevelKVehicle) for d in v.decisions]
-        )  # fmt: skip
+        cars = [v for v in env.unwrapped.road.vehicles if isinstance(v, LevelKVehicle)]
+        runs.append([(v.level, d.state, d.action, d.accel_mps2) for v in cars for d in v.decisions])
     assert runs[0] == runs[1] and len(runs[0]) == 40
+    assert len(cars[0].history) > 0 and cars[0].history[0].level == cars[0].level
+    twin = copy.deepcopy(cars[0])  # an environment's deep copy shares the policies' tables
+    assert twin.traffic is cars[0].traffic and twin.rng is not cars[0].rng
 
 
 @pytest.mark.filterwarnings("ignore:.*merge-v0 is out of date")

@@ -59,6 +59,7 @@ import numpy as np
 import numpy.typing as npt
 from highway_env.road.road import LaneIndex, Road
 from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
 from trafficval.config import SimConfig, SpacesConfig
@@ -279,6 +280,11 @@ class LevelKTraffic:
     seeds: np.random.SeedSequence = dataclasses.field(repr=False)
     rng: np.random.Generator = dataclasses.field(repr=False)
     created: int = 0
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> LevelKTraffic:
+        # one registry shared by every copy: a deep copy of an environment (highway-env's
+        # planners copy it) must not copy the policies' tables with each vehicle
+        return self
 
     def driver(self, level: int) -> Driver:
         """The driver of ``level``; a :class:`ValueError` names the levels there are."""
@@ -505,19 +511,44 @@ class LevelKVehicle(IDMVehicle):
         route: Any = None,
         enable_lane_change: bool = True,
         timer: float | None = None,
+        *,
+        copy_of: LevelKVehicle | None = None,
     ) -> None:
         super().__init__(road, position, heading, speed, target_lane_index, target_speed,
                          route, enable_lane_change, timer)  # fmt: skip
-        traffic = current_traffic()
-        level, rng = traffic.draw()
+        if copy_of is None:
+            traffic = current_traffic()
+            level, rng = traffic.draw()
+        else:  # a snapshot (highway-env's trajectory history): the same driver, no draw
+            traffic, level, rng = copy_of.traffic, copy_of.level, copy_of.rng
         self.traffic: LevelKTraffic = traffic
         self.level: int = level
         self.driver: Driver = traffic.driver(level)
         self.rng: np.random.Generator = rng
-        self.clock_s = 0.0
-        self.next_decision_s = 0.0
-        self.accel_mps2 = 0.0
+        self.clock_s: float = 0.0
+        self.next_decision_s: float = 0.0
+        self.accel_mps2: float = 0.0
+        if copy_of is not None:
+            self.clock_s, self.accel_mps2 = copy_of.clock_s, copy_of.accel_mps2
+            self.next_decision_s = copy_of.next_decision_s
         self.decisions: list[Decision] = []
+
+    @classmethod
+    def create_from(cls, vehicle: ControlledVehicle) -> LevelKVehicle:
+        """A new vehicle in ``vehicle``'s dynamical state.
+
+        highway-env calls this every frame to record trajectories
+        (``show_trajectories``): a copy of a level-k vehicle keeps its driver and draws
+        nothing, so recording does not change the traffic. Any other vehicle becomes a
+        level-k one of a level drawn from the mixture.
+        """
+        return cls(
+            vehicle.road, vehicle.position, heading=vehicle.heading, speed=vehicle.speed,
+            target_lane_index=getattr(vehicle, "target_lane_index", None),
+            target_speed=getattr(vehicle, "target_speed", None),
+            route=getattr(vehicle, "route", None), timer=getattr(vehicle, "timer", None),
+            copy_of=vehicle if isinstance(vehicle, LevelKVehicle) else None,
+        )  # fmt: skip
 
     def set_level(self, level: int) -> None:
         """Drive by another level of the current traffic from the next decision on."""
