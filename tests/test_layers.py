@@ -54,9 +54,9 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "trafficval.rl.levelk",
         "trafficval.rl",
     ),
-    ("trafficval.highway",),
     ("trafficval.validate", "trafficval.observable", "trafficval.synth", "trafficval.population",
      "trafficval.recovery", "trafficval.calibration.score"),
+    ("trafficval.highway",),
     (
         "trafficval.report.model",
         "trafficval.report.figures",

@@ -69,6 +69,7 @@ from trafficval.sim.drivers import Driver, driver_for
 from trafficval.sim.motion import advance, sample_acceleration
 from trafficval.sim.safety import safe_end_speed
 from trafficval.spaces import N_SLOTS, Action, observe
+from trafficval.synth import mixture_weights
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -193,7 +194,8 @@ def _lane_scan(
             key = target if target in chain else key
         if key not in chain:
             continue
-        seen = _Seen(obj, *_along(*chain[key][:1], obj, chain[key][1]))
+        on, offset = chain[key]
+        seen = _Seen(obj, *_along(on, obj, offset))
         if seen.front_m > ego.front_m:
             if ahead is None or seen.front_m < ahead.front_m:
                 ahead = seen
@@ -301,21 +303,6 @@ class LevelKTraffic:
 
 
 _TRAFFIC: LevelKTraffic | None = None
-
-
-def _mixture(levels: Sequence[int], weights: Sequence[float] | None) -> tuple[float, ...]:
-    # trafficval.synth.mixture_weights, the rule of the synthetic traffic, is in a higher
-    # layer; the same rule: one positive finite weight per level, normalised; None equal
-    n = len(levels)
-    if weights is None or len(weights) == 0:
-        return tuple([1.0 / n] * n)
-    w = [float(x) for x in weights]
-    if len(w) != n:
-        raise ValueError(f"{len(w)} weight(s) for {n} level(s) {list(levels)}: give one weight "
-                         "per level, in the levels' order")  # fmt: skip
-    if any(not 0.0 < x < math.inf for x in w):
-        raise ValueError(f"weights must all be positive and finite, got {w}")
-    return tuple(x / sum(w) for x in w)
 
 
 def _folder_policies(
@@ -438,7 +425,7 @@ def use_policies(
         source = str(folder)
     if not wanted or len(set(wanted)) != len(wanted) or min(wanted) < 0:
         raise ValueError(f"levels must be distinct and >= 0, got {list(wanted)}")
-    w = _mixture(wanted, weights)
+    w = tuple(mixture_weights(wanted, weights))
     spaces_found = {p.spaces for p in trained.values()}
     if len(spaces_found) > 1:
         raise PolicyError(f"{source}: the policies have different state spaces")
