@@ -73,6 +73,24 @@ def test_the_empirical_type_predicts_each_driver_from_the_others_only() -> None:
     assert lik.loglik[1, -1] == pytest.approx(np.log(p_for_2[1]))
 
 
+def test_a_model_estimated_from_visits_is_smoothed_by_them() -> None:
+    """A state the model saw once is not a sure pmf; one it never saw is its overall pmf."""
+    from trafficval.calibration.score import smoothed_probs
+    from trafficval.config import SpacesConfig
+    from trafficval.policy import Policy
+
+    probs = np.tile(np.eye(A)[0], (3, 1))  # maintain everywhere, as estimated
+    visits = np.array([1000, 1, 0])
+    model = Policy(level=1, probs=probs, visits=visits, spaces=SpacesConfig())
+    steps = pd.DataFrame({"vehicle_id": [1, 2, 3], "state": [0, 1, 2], "action": [1, 1, 1]})
+    lik = type_likelihood(steps, {1: model}, uniform=False, smoothing=2.0)
+    expect = np.log(floor_pmf(smoothed_probs(model, 2.0), 0.01)[[0, 1, 2], 1])
+    np.testing.assert_allclose(lik.loglik[:, 0], expect)
+    assert lik.loglik[0, 0] < lik.loglik[1, 0] < lik.loglik[2, 0]  # less sure, less penalty
+    raw = type_likelihood(steps, {1: probs}, uniform=False)  # an array is taken as it is
+    np.testing.assert_allclose(raw.loglik[:, 0], np.log(floor_pmf(probs, 0.01)[0, 1]))
+
+
 # ------------------------------------------------------------------- posterior
 
 
@@ -245,7 +263,7 @@ STEPS = pd.DataFrame({"vehicle_id": [1], "state": [0], "action": [0]})
         (STEPS, {}, {}, "no models"),
         (STEPS, {-1: np.full((2, A), 1 / A)}, {}, "levels must be >= 0"),
         (STEPS, {0: np.full((2, A), 1 / A)}, {"floor": 0.0}, "floor must be in"),
-        (STEPS, {0: np.full((2, A), 1 / A)}, {"empirical": True, "smoothing": 0}, "smoothing"),
+        (STEPS, {0: np.full((2, A), 1 / A)}, {"smoothing": 0}, "smoothing must be > 0"),
         (STEPS, {0: np.full((2, A), 1 / A), 1: np.full((3, A), 1 / A)}, {}, "shape"),
         (STEPS.assign(state=5), {0: np.full((2, A), 1 / A)}, {}, "states must be in"),
         (STEPS.drop(columns="vehicle_id"), {0: np.full((2, A), 1 / A)}, {}, "driver keys"),

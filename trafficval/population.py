@@ -58,6 +58,7 @@ import numpy.typing as npt
 import pandas as pd
 
 from trafficval.artifacts import write_text_atomic
+from trafficval.policy import Policy
 from trafficval.validate import DRIVER_KEYS, floor_pmf
 
 FloatArray = npt.NDArray[np.float64]
@@ -194,6 +195,17 @@ def _empirical_log_probs(
     return np.log(pmf[np.arange(n), action])
 
 
+def _model_probs(model: npt.ArrayLike | Policy, smoothing: float) -> FloatArray:
+    """A model's pmf table: smoothed by its visits if it was estimated from them."""
+    if isinstance(model, Policy):
+        if model.visit_filter:
+            from trafficval.calibration.score import smoothed_probs
+
+            return smoothed_probs(model, smoothing)
+        return np.asarray(model.probs, dtype=np.float64)
+    return np.asarray(model, dtype=np.float64)
+
+
 @dataclass(frozen=True)
 class TypeLikelihood:
     """The log-likelihood of every driver (and every step) under every type."""
@@ -213,7 +225,7 @@ class TypeLikelihood:
 
 def type_likelihood(
     steps: pd.DataFrame,
-    models: Mapping[int, npt.ArrayLike],
+    models: Mapping[int, npt.ArrayLike | Policy],
     *,
     floor: float = 0.01,
     uniform: bool = True,
@@ -228,10 +240,16 @@ def type_likelihood(
         Decision steps (:func:`trafficval.steps.decision_steps`): the driver keys
         (some of ``location, period, vehicle_id``), ``state``, ``action`` and, for
         the order along a track, ``t_s`` (the row order if absent).
-    models : mapping of int to array, shape (S, 7)
-        The observable action distributions of the levels (rows summing to 1).
+    models : mapping of int to Policy or array, shape (S, 7)
+        The observable action distributions of the levels (rows summing to 1). A
+        :class:`~trafficval.policy.Policy` estimated from visits (``visit_filter``: an
+        observable model, a trained policy) is first smoothed with ``smoothing``
+        pseudo-steps toward its overall action distribution
+        (:func:`trafficval.calibration.score.smoothed_probs`), so a state the model
+        saw once or never counts for what it is worth, not as a sure pmf; rules and
+        arrays are taken as they are.
     floor : float, keyword-only
-        Every pmf is floored with :func:`~trafficval.validate.floor_pmf` at this
+        Every pmf is then floored with :func:`~trafficval.validate.floor_pmf` at this
         value (``validate.floor``, 0.01), in (0, 1).
     uniform : bool, keyword-only
         Add the uniform "other" type (1/7 everywhere).
@@ -240,7 +258,7 @@ def type_likelihood(
         action distribution in each state, smoothed with ``smoothing`` pseudo-steps
         toward the overall action distribution (leave-one-driver-out).
     smoothing : float, keyword-only
-        Pseudo-steps of the empirical type, > 0.
+        Pseudo-steps of the models estimated from visits and of the empirical type, > 0.
 
     Returns
     -------
@@ -276,11 +294,11 @@ def type_likelihood(
         raise ValueError(f"levels must be >= 0, got {sorted(models)}")
     if not 0.0 < floor < 1.0:
         raise ValueError(f"floor must be in (0, 1), got {floor}")
-    if empirical and not smoothing > 0:
+    if not smoothing > 0:
         raise ValueError(f"smoothing must be > 0, got {smoothing}")
     levels = sorted(int(k) for k in models)
     tables: dict[str, FloatArray] = {
-        level_label(k): floor_pmf(np.asarray(models[k], dtype=np.float64), floor) for k in levels
+        level_label(k): floor_pmf(_model_probs(models[k], smoothing), floor) for k in levels
     }
     logp = step_log_probs(steps, tables, floor=_TINY)  # the tables are floored already
     n_actions = next(iter(tables.values())).shape[1]
