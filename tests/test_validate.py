@@ -39,6 +39,7 @@ from trafficval.policy import PolicyError, uniform_policy
 from trafficval.stats import discrete_ks_batch
 from trafficval.validate import (
     COUNT_COLUMNS,
+    OTHER_PVALUE,
     RESULT_COLUMNS,
     ValidationError,
     compare,
@@ -145,7 +146,7 @@ def test_filters_and_outcomes_known_by_construction(
 ) -> None:
     cfg = ValidateConfig(method=method, floor_driver=floor_driver, **MECHANICS)
     res = compare(scenario, models(), cfg)
-    assert list(res.columns) == list(RESULT_COLUMNS)
+    assert list(res.columns) == [*RESULT_COLUMNS, OTHER_PVALUE]
     for lim in (1, 3, 5):
         got = {
             (int(r.vehicle_id), int(r.state), str(r.model)): not r.rejected

@@ -32,6 +32,9 @@ DPI_RANGE = (20, 1200)  # report.dpi bounds (dots per inch)
 
 NOISE_MODELS = ("ngsim", "none")  # synth.noise
 MODEL_KINDS = ("observable", "chosen")  # validate.models
+KS_METHODS = ("exact", "conover")  # validate.method: the discrete KS test
+INVARIANT_METHODS = ("prob", "llr", "chisq")  # validate.method: order-invariant tests
+VALIDATE_METHODS = KS_METHODS + INVARIANT_METHODS
 MODEL_TRAFFIC = ("mixture", "previous")  # synth.model_traffic
 
 _MOVED = {"sim.n_lanes": "spaces.n_lanes"}
@@ -311,9 +314,15 @@ class TrainConfig:
 class ValidateConfig:
     """The per-driver, per-state comparison of the paper (see :mod:`trafficval.validate`).
 
-    ``floor_driver``: floor the driver's empirical distribution too before the KS
-    statistic is taken (the paper's procedure); ``False`` gives the textbook test,
-    whose statistic comes from the raw counts.
+    ``method``: one of :data:`KS_METHODS` (the discrete KS test over the actions' order)
+    or :data:`INVARIANT_METHODS` (:func:`trafficval.stats.multinomial_test`, whose
+    decisions do not depend on the order of the actions). ``floor_driver``: floor the
+    driver's empirical distribution too before the KS statistic is taken (the paper's
+    procedure); ``False`` gives the textbook test, whose statistic comes from the raw
+    counts. The order-invariant tests always use the raw counts (a floored
+    distribution is no outcome of n draws), so ``floor_driver = True`` with one of them
+    is refused. ``seed`` seeds their Monte Carlo p-values (cells beyond the exact
+    enumeration, n > 100), so a validation repeats exactly.
     """
 
     method: str = "exact"
@@ -323,15 +332,24 @@ class ValidateConfig:
     floor_driver: bool = False
     models: str = "observable"
     min_model_visits: int = 50
+    seed: int = 2019
 
     def __post_init__(self) -> None:
         if self.models not in MODEL_KINDS:
             raise ConfigError(
                 f"validate.models must be one of {list(MODEL_KINDS)}, got {self.models!r}"
             )
-        _nonnegative(self, "validate", "min_model_visits")
-        if self.method not in ("conover", "exact"):
-            raise ConfigError(f"validate.method must be 'conover' or 'exact', got {self.method!r}")
+        _nonnegative(self, "validate", "min_model_visits", "seed")
+        if self.method not in VALIDATE_METHODS:
+            raise ConfigError(
+                f"validate.method must be one of {list(VALIDATE_METHODS)}, got {self.method!r}"
+            )
+        if self.floor_driver and self.method in INVARIANT_METHODS:
+            raise ConfigError(
+                f"validate.floor_driver = true floors the driver's distribution for the KS "
+                f"statistic; validate.method = {self.method!r} tests the raw counts (set "
+                "floor_driver = false)"
+            )
         if not 0.0 < self.alpha < 1.0:
             raise ConfigError(f"validate.alpha must be in (0, 1), got {self.alpha}")
         if not self.n_limits or min(self.n_limits) < 1:

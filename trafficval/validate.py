@@ -30,6 +30,19 @@ at ``alpha``. The steps, in order:
    (``method = "exact"``, the default) or Conover's ``P(D+ >= D) + P(D- >= D)``
    (``"conover"``, as in the paper). ``rejected = pvalue <= alpha``.
 
+   The KS test runs over the actions in their :class:`~trafficval.spaces.Action` order,
+   which is no natural order: relabelling the actions changes its decisions. The
+   methods ``"prob"`` (the exact multinomial test), ``"llr"`` and ``"chisq"`` (exact
+   tests ordering the outcomes by the likelihood ratio G or Pearson's X^2) do not
+   depend on the order (:func:`trafficval.stats.multinomial_test`). They test the
+   driver's *raw* counts against ``p_f`` (a floored driver distribution is no outcome
+   of n draws, so ``floor_driver`` is refused with them); their Monte Carlo p-values
+   (cells with n > 100) are seeded from ``seed``, per model. Whatever the method, every
+   row also carries ``pvalue_other``, the p-value of the same cell by the other family
+   (:func:`other_method`: ``"prob"`` beside a KS method, ``"exact"`` KS on the raw
+   counts beside an order-invariant one), and :func:`decision_changes` counts the
+   cells whose decision differs.
+
    With ``floor_driver = False`` this is a valid test of H0: "the driver's actions in
    s are n draws from p_f" (discrete KS is conservative). With ``floor_driver = True``
    the null distribution is that of a different statistic: flooring shrinks the
@@ -69,6 +82,7 @@ distributions. JASA 67(339), 591-596.
 from __future__ import annotations
 
 import dataclasses
+import zlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -80,7 +94,13 @@ import pandas as pd
 
 from trafficval import stats
 from trafficval.artifacts import file_sha256, provenance, read_parquet, write_parquet
-from trafficval.config import ConfigError, SpacesConfig, ValidateConfig
+from trafficval.config import (
+    INVARIANT_METHODS,
+    KS_METHODS,
+    ConfigError,
+    SpacesConfig,
+    ValidateConfig,
+)
 from trafficval.policy import (
     Policy,
     PolicyError,
@@ -108,6 +128,21 @@ RESULT_COLUMNS: tuple[str, ...] = (
     "D",
     "pvalue",
     "rejected",
+)
+#: The p-value of each row by :func:`other_method` (not required in older results files).
+OTHER_PVALUE = "pvalue_other"
+DECISION_COLUMNS: tuple[str, ...] = (
+    "n_limit",
+    "model",
+    "method",
+    "other_method",
+    "cells",
+    "rejected",
+    "rejected_other",
+    "only_method",
+    "only_other",
+    "changed",
+    "changed_pct",
 )
 SUMMARY_COLUMNS: tuple[str, ...] = (
     *DRIVER_KEYS,
@@ -211,6 +246,46 @@ def ks_pvalues(
     return d, p
 
 
+def other_method(method: str) -> str:
+    """The method each cell is also tested with: ``"prob"`` beside a KS method, the exact
+    KS test beside an order-invariant one."""
+    if method in KS_METHODS:
+        return "prob"
+    if method in INVARIANT_METHODS:
+        return "exact"
+    raise ValueError(f"unknown method {method!r}")
+
+
+def cell_pvalues(
+    counts: IntArray,
+    pmf: FloatArray,
+    *,
+    method: str,
+    floor_driver: bool,
+    floor: float,
+    rng: np.random.Generator | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """Statistic and p-value per row by any ``validate.method``; ``pmf`` is the floored
+    model pmf.
+
+    The KS methods are :func:`ks_pvalues`. The order-invariant ones (``"prob"``,
+    ``"llr"``, ``"chisq"``) are :func:`trafficval.stats.multinomial_test` on the raw
+    counts; for them ``floor_driver`` must be False (a ValueError otherwise) and ``rng``
+    draws the Monte Carlo p-values of cells beyond the exact enumeration. The statistic
+    is D for KS, the probability of the observed counts for ``"prob"``, G or X^2.
+    """
+    if method in KS_METHODS:
+        return ks_pvalues(counts, pmf, method=method, floor_driver=floor_driver, floor=floor)
+    if method not in INVARIANT_METHODS:
+        raise ValueError(f"unknown method {method!r}")
+    if floor_driver:
+        raise ValueError(f"method {method!r} tests the raw counts: floor_driver must be False")
+    if counts.shape[0] == 0:
+        return np.empty(0), np.empty(0)
+    res = stats.multinomial_test(counts, pmf, statistic=method, rng=rng)
+    return np.asarray(res.statistic, np.float64), np.asarray(res.pvalue, np.float64)
+
+
 def compare(
     steps: pd.DataFrame,
     models: Sequence[Policy],
@@ -241,8 +316,10 @@ def compare(
     Returns
     -------
     DataFrame
-        Columns :data:`RESULT_COLUMNS` (+ ``true_level``); ``n_model`` is NA for the
-        baseline, ``D`` the statistic the test used, ``rejected = pvalue <= alpha``.
+        Columns :data:`RESULT_COLUMNS`, ``pvalue_other`` (the cell's p-value by
+        :func:`other_method`) and, with ``truth``, ``true_level``; ``n_model`` is NA for
+        the baseline, ``D`` the statistic the test used (:func:`cell_pvalues`),
+        ``rejected = pvalue <= alpha``.
     """
     names = [m.label for m in models]
     if len(set(names)) != len(names):
@@ -257,45 +334,55 @@ def compare(
             )
     n_drv = cells.n_driver
     limits = np.array(sorted(set(config.n_limits)), dtype=np.int64)
-    parts: list[tuple[IntArray, int, int, FloatArray, FloatArray, IntArray]] = []
+    parts: list[tuple[IntArray, int, int, FloatArray, FloatArray, IntArray, FloatArray]] = []
     for j, model in enumerate(progress(models) if progress else models):
         filt = model.visit_filter
         n_mod = model.visits[state] if filt else np.full(state.size, np.iinfo(np.int64).max)
         floor_visits = config.min_model_visits  # a model estimated from enough visits
         elig = np.flatnonzero((n_drv >= limits[0]) & (n_mod >= max(limits[0], floor_visits)))
-        d_e, p_e = _test_cells(cells.counts[elig], state[elig], model, config)
+        d_e, p_e, o_e = _test_cells(cells.counts[elig], state[elig], model, config)
         for lim in limits:
             keep = (n_drv[elig] >= lim) & (n_mod[elig] >= max(int(lim), floor_visits))
-            parts.append((elig[keep], j, int(lim), d_e[keep], p_e[keep], n_mod[elig[keep]]))
+            parts.append(
+                (elig[keep], j, int(lim), d_e[keep], p_e[keep], n_mod[elig[keep]], o_e[keep])
+            )
     return _assemble(cells, models, parts, config, truth)
 
 
 def _test_cells(
     counts: IntArray, state: IntArray, model: Policy, config: ValidateConfig
-) -> tuple[FloatArray, FloatArray]:
-    """KS-test each row once per distinct (pmf, counts) pair."""
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Test each row once per distinct (pmf, counts) pair, by the method and by
+    :func:`other_method`: statistic, p-value, other p-value. The Monte Carlo streams are
+    seeded by ``config.seed`` and the model's label (so a model's p-values do not
+    depend on the other models)."""
     if counts.shape[0] == 0:
-        return np.empty(0), np.empty(0)
+        return np.empty(0), np.empty(0), np.empty(0)
     constant = bool(np.all(model.probs == model.probs[0]))
     pkey = np.zeros(state.size, dtype=np.int64) if constant else state
     key = np.ascontiguousarray(np.column_stack([pkey, counts]).astype(np.int64))
     void = key.view(np.dtype((np.void, key.dtype.itemsize * key.shape[1]))).ravel()
     _, first, inv = np.unique(void, return_index=True, return_inverse=True)
     pmf = floor_pmf(model.probs[state[first]], config.floor)
-    d, p = ks_pvalues(
-        counts[first],
-        pmf,
-        method=config.method,
-        floor_driver=config.floor_driver,
-        floor=config.floor,
-    )
-    return d[inv.ravel()], p[inv.ravel()]
+    label = zlib.crc32(model.label.encode())
+    out = []
+    for i, method in enumerate((config.method, other_method(config.method))):
+        d, p = cell_pvalues(
+            counts[first],
+            pmf,
+            method=method,
+            floor_driver=config.floor_driver and method in KS_METHODS,
+            floor=config.floor,
+            rng=np.random.default_rng([config.seed, label, i]),
+        )
+        out += [d, p] if i == 0 else [p]
+    return out[0][inv.ravel()], out[1][inv.ravel()], out[2][inv.ravel()]
 
 
 def _assemble(
     cells: Cells,
     models: Sequence[Policy],
-    parts: list[tuple[IntArray, int, int, FloatArray, FloatArray, IntArray]],
+    parts: list[tuple[IntArray, int, int, FloatArray, FloatArray, IntArray, FloatArray]],
     config: ValidateConfig,
     truth: pd.DataFrame | None,
 ) -> pd.DataFrame:
@@ -306,6 +393,7 @@ def _assemble(
     d = np.concatenate([p[3] for p in parts]) if parts else np.empty(0)
     pv = np.concatenate([p[4] for p in parts]) if parts else np.empty(0)
     n_mod = np.concatenate([p[5] for p in parts]) if parts else np.empty(0, np.int64)
+    pv_other = np.concatenate([p[6] for p in parts]) if parts else np.empty(0)
     levels = np.array([m.level for m in models], dtype=np.int16)
     out = cells.keys.iloc[idx].reset_index(drop=True)
     out["model"] = pd.Categorical.from_codes(mod, categories=pd.Index([m.label for m in models]))
@@ -322,6 +410,7 @@ def _assemble(
     out["D"] = d
     out["pvalue"] = pv
     out["rejected"] = pv <= config.alpha
+    out[OTHER_PVALUE] = pv_other
     if truth is not None:
         out["true_level"] = true_levels(out, truth)
     return out
@@ -456,6 +545,41 @@ def comparisons(summary: pd.DataFrame, baseline: str = "uniform") -> pd.DataFram
     return out.sort_values(["n_limit", "set", "model"], ignore_index=True)
 
 
+def decision_changes(
+    results: pd.DataFrame, *, alpha: float, method: str, other: str | None = None
+) -> pd.DataFrame:
+    """Per n_limit x model: the cells whose decision differs between two tests.
+
+    The results' ``rejected`` (by ``method``) against ``pvalue_other <= alpha`` (by
+    ``other``, default :func:`other_method`), on the same cells. Columns
+    :data:`DECISION_COLUMNS`: ``cells`` compared, ``rejected`` and ``rejected_other``
+    (cells rejected by each), ``only_method`` and ``only_other`` (rejected by one test
+    and not the other), ``changed`` (their sum) and ``changed_pct`` (its percentage of
+    ``cells``). Empty for results without ``pvalue_other`` (made before it existed).
+    """
+    if OTHER_PVALUE not in results.columns or results.empty:
+        return pd.DataFrame(columns=list(DECISION_COLUMNS))
+    rej = results["rejected"].to_numpy(bool)
+    rej_o = results[OTHER_PVALUE].to_numpy(np.float64) <= alpha
+    flags = pd.DataFrame({
+        "n_limit": results["n_limit"].to_numpy(), "model": results["model"], "rejected": rej,
+        "rejected_other": rej_o, "only_method": rej & ~rej_o, "only_other": rej_o & ~rej,
+    })  # fmt: skip
+    g = flags.groupby(["n_limit", "model"], observed=True, sort=True)
+    out = g.agg(
+        cells=("rejected", "size"),
+        rejected=("rejected", "sum"),
+        rejected_other=("rejected_other", "sum"),
+        only_method=("only_method", "sum"),
+        only_other=("only_other", "sum"),
+    ).reset_index()
+    out.insert(2, "method", method)
+    out.insert(3, "other_method", other or other_method(method))
+    out["changed"] = out["only_method"] + out["only_other"]
+    out["changed_pct"] = 100.0 * out["changed"] / out["cells"]
+    return out[list(DECISION_COLUMNS)]
+
+
 def validate(
     steps: pd.DataFrame,
     models: Sequence[Policy],
@@ -473,6 +597,7 @@ def validate(
         config={"validate": dataclasses.asdict(config)},
         models=[_model_meta(m) for m in models],
         combined_models=[m.label for m in models if m.level >= 1],
+        other_method=other_method(config.method),
         **(metadata or {}),
     )
     return Validation(results, summary, headline(summary), comparisons(summary), meta)

@@ -17,6 +17,7 @@ from trafficval.cli.common import (
     resolve_config,
     run_guarded,
 )
+from trafficval.config import VALIDATE_METHODS
 from trafficval.policy import Policy, PolicyError
 from trafficval.validate import ValidationError
 
@@ -54,9 +55,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--method",
-        choices=("conover", "exact"),
+        choices=VALIDATE_METHODS,
         default=None,
-        help="two-sided p-value (default: validate.method, exact)",
+        help="the test of each cell: discrete KS (exact, conover) or order-invariant "
+        "(prob, llr, chisq) (default: validate.method, exact)",
     )
     p.add_argument(
         "--n-limit",
