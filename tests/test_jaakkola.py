@@ -410,6 +410,54 @@ def test_a_legal_mask_keeps_illegal_actions_at_zero_and_matches_the_dense_update
         JaakkolaLearner(2, 2, 1, cfg, legal=np.array([[True, False], [False, False]]))
 
 
+def test_an_initial_policy_is_the_start_and_the_update_is_unchanged() -> None:
+    """``initial`` only replaces the uniform start: the dense update from that start gives
+    the same tables (the update does not assume a uniform π)."""
+    rng = np.random.default_rng(5)
+    S, A, B = 5, 4, 2
+    init = rng.dirichlet(np.ones(A), size=S)
+    cfg = LearnerConfig(gamma0=0.8, gamma_tau_steps=50.0, epsilon=0.1)
+    lazy = JaakkolaLearner(S, A, B, cfg, initial=init)
+    dense = DenseJaakkola(S, A, B, cfg)
+    dense.pi = init.copy()
+    np.testing.assert_array_equal(lazy.policy, init)
+    for _ in range(300):
+        s = rng.integers(0, S, B)
+        a = lazy.act(s, rng)
+        r = rng.normal(size=B) + (a == 1)
+        lazy.observe(s, a, r)
+        dense.observe(s, a, r)
+    assert_same(lazy, dense)
+    with pytest.raises(ValueError, match="initial"):
+        JaakkolaLearner(S, A, B, cfg, initial=init[:, :2])
+    with pytest.raises(ValueError, match="illegal"):
+        legal = np.ones((S, A), dtype=bool)
+        legal[0, 0] = False
+        JaakkolaLearner(S, A, B, cfg, legal=legal, initial=np.full((S, A), 1 / A))
+
+
+def test_prior_level0_mixes_the_rule_into_the_start() -> None:
+    from trafficval.config import Config, ConfigError, SpacesConfig
+    from trafficval.rl.levelk import initial_policy
+    from trafficval.sim.level0 import level0_table
+    from trafficval.spaces import legal_actions
+
+    sp = SpacesConfig()
+    legal = legal_actions(sp)
+    assert initial_policy(Config(), legal) is None  # the method's uniform start
+    cfg = Config(learner=LearnerConfig(prior_level0=0.5))
+    init = initial_policy(cfg, legal)
+    assert init is not None
+    np.testing.assert_allclose(init.sum(axis=1), 1.0)
+    assert (init[~legal] == 0).all()
+    rule = level0_table(sp)
+    rows = np.arange(rule.size)
+    uniform = 1.0 / legal.sum(axis=1)
+    np.testing.assert_allclose(init[rows, rule], 0.5 + 0.5 * uniform)
+    with pytest.raises(ConfigError, match="prior_level0"):
+        LearnerConfig(prior_level0=1.0)
+
+
 def test_the_lane_mask_forbids_leaving_the_road() -> None:
     from trafficval.config import SpacesConfig
     from trafficval.spaces import Action, LanePosition, StateSpace, legal_actions

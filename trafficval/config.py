@@ -215,6 +215,15 @@ class LearnerConfig:
         share the greedy mass equally. Relative above 1 so that the tolerance stays meaningful
         for large rewards (the collision weight is 1000); tiny, so that only numerically equal
         values (e.g. never-tried actions, Q exactly 0) tie. Must be ≥ 0 and finite.
+    prior_level0 : float, default 0.0
+        Share w in [0, 1) of the level-0 rule in the initial policy,
+        π_0(·|s) = (1 − w) · uniform + w · level-0(s), instead of the method's uniform start
+        (w = 0). Not part of the method as published. The uniform start drifts a learner to
+        the speed floor (decelerations always take effect, accelerations are refused behind a
+        slower vehicle), and a state visited a few times keeps close to its start, so with
+        w = 0 rarely visited states act at random in the simulated traffic; a share of a
+        sensible rule starts the local improvement from a driver, keeping every action's
+        probability ≥ (1 − w) / 7 for exploration.
 
     Raises
     ------
@@ -232,8 +241,12 @@ class LearnerConfig:
     gamma_tau_steps: float = 10_000.0
     epsilon: float = 0.02
     tie_tolerance: float = 1e-12
+    prior_level0: float = 0.0
 
     def __post_init__(self) -> None:
+        w = self.prior_level0
+        if not _is_real(w) or not 0.0 <= float(w) < 1.0:
+            raise ConfigError(f"learner.prior_level0 must be in [0, 1), got {w!r}")
         if not _is_real(self.gamma0) or not 0.0 < float(self.gamma0) < 1.0:
             raise ConfigError(f"learner.gamma0 must be in (0, 1), got {self.gamma0!r}")
         tau = self.gamma_tau_steps

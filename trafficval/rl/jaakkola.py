@@ -175,6 +175,9 @@ class JaakkolaLearner:
         with the lane position in the state, a driver on the leftmost lane cannot move
         left (see :func:`trafficval.spaces.legal_actions`). Not part of the method as
         published; with every action legal the learner is exactly the design's.
+    initial : array of float, shape (S, A), optional
+        The policy π starts from (default: uniform over the legal actions, the method's
+        start); rows sum to 1, no mass on illegal actions (``learner.prior_level0``).
 
     Attributes
     ----------
@@ -218,6 +221,7 @@ class JaakkolaLearner:
         *,
         rebase_threshold: float = 0.5,
         legal: ArrayLike | None = None,
+        initial: ArrayLike | None = None,
     ) -> None:
         for name, val in (("n_states", n_states), ("n_actions", n_actions), ("n_traces", n_traces)):
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
@@ -247,7 +251,15 @@ class JaakkolaLearner:
                 )
         # π starts uniform over the legal actions and never gives an illegal one mass
         self._pi = _table((S, A))
-        np.divide(self._legal, self._legal.sum(axis=1, keepdims=True), out=self._pi)
+        if initial is None:
+            np.divide(self._legal, self._legal.sum(axis=1, keepdims=True), out=self._pi)
+        else:
+            init = np.asarray(initial, dtype=np.float64)
+            if init.shape != (S, A) or not np.isfinite(init).all() or (init < 0).any():
+                raise ValueError(f"initial must be a finite ({S}, {A}) array of probabilities")
+            if not np.allclose(init.sum(axis=1), 1.0) or (init[~self._legal] > 0).any():
+                raise ValueError("initial rows must sum to 1 and give illegal actions no mass")
+            self._pi[...] = init
         self._ep = np.zeros(S, dtype=np.intp)  # epoch of the last touch
         self._P = np.ones(64)  # P(e0) for every epoch e0 ≤ current
         self._M = np.zeros((64, B))  # M_b(e0)

@@ -129,7 +129,7 @@ from trafficval.rl.episode import EpisodeCounts, run_episode
 from trafficval.rl.jaakkola import JaakkolaLearner
 from trafficval.sim.core import BatchedSim
 from trafficval.sim.drivers import Driver, PolicyDriver, assign, mixture_assignment
-from trafficval.sim.level0 import Level0Driver, level0_policy
+from trafficval.sim.level0 import Level0Driver, level0_policy, level0_probs
 from trafficval.spaces import N_ACTIONS, StateSpace, legal_actions
 
 IntArray = npt.NDArray[np.int64]
@@ -226,6 +226,16 @@ def check_training(config: Config) -> None:
         )
 
 
+def initial_policy(config: Config, legal: npt.NDArray[np.bool_]) -> npt.NDArray[np.float64] | None:
+    """The learner's start, ``(1 - w)`` uniform over the legal actions plus ``w`` the level-0
+    rule (``learner.prior_level0 = w``); None for the method's uniform start (w = 0)."""
+    w = float(config.learner.prior_level0)
+    if w == 0.0:
+        return None
+    uniform = legal / legal.sum(axis=1, keepdims=True)
+    return (1.0 - w) * uniform + w * level0_probs(config.spaces)
+
+
 def level_seed(seed: int, level: int) -> np.random.SeedSequence:
     """The seed sequence of level ``level``: child ``level`` of ``SeedSequence(seed)``."""
     return np.random.SeedSequence(seed, spawn_key=(level,))
@@ -306,7 +316,10 @@ def train_level(
         raise ConfigError(f"sim: {exc}") from None
     # a learner on the leftmost (rightmost) lane cannot move left (right): those actions
     # would be no-ops that the data record as something else (spaces.legal_actions)
-    learner = JaakkolaLearner(S, N_ACTIONS, T, config.learner, legal=legal_actions(config.spaces))
+    legal = legal_actions(config.spaces)
+    learner = JaakkolaLearner(
+        S, N_ACTIONS, T, config.learner, legal=legal, initial=initial_policy(config, legal)
+    )
     rng = np.random.default_rng(learner_ss)
     avg_start = E - round(tr.average_fraction * E)
     tracker = TopStateTracker(S)
