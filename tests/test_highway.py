@@ -35,6 +35,7 @@ from trafficval.highway import (
 )
 from trafficval.policy import Policy, PolicyError, save_policy
 from trafficval.scene import SLOT_GEOMETRY
+from trafficval.sim.drivers import PolicyDriver
 from trafficval.sim.level0 import level0_actions
 from trafficval.spaces import N_ACTIONS, Action, Slot, StateSpace, classify_action, observe
 from trafficval.stats import multinomial_test
@@ -311,3 +312,42 @@ def test_use_policies_errors_name_the_folder_or_file(tmp_path: Path) -> None:
         use_policies(None, levels=[1])
     with pytest.raises(RuntimeError, match="use_policies"):
         LevelKVehicle(_road(), [0.0, 0.0])
+
+
+@pytest.mark.slow
+def test_a_trained_folder_drives_highway_v0_as_its_tables_say(tmp_path: Path) -> None:
+    """Policies from ``trafficval train`` (their own state space and sim settings, read
+    from the files), 30 vehicles for 120 s: in every (level, state) visited >= 15 times
+    the chosen actions pass the exact multinomial test against the policy's row."""
+    from trafficval.cli import main
+
+    folder = tmp_path / "policies"
+    args = ["train", "--levels", "2", "--out", str(folder), "--envs", "2", "--learners", "2",
+            "--vehicles", "30", "--episodes", "3", "--set", "train.steps_per_episode=20",
+            "--set", "sim.road_length_m=200", "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    traffic = use_policies(folder, seed=2)
+    assert traffic.levels == (0, 1, 2) and traffic.sim.road_length_m == 200.0
+    env = _highway()
+    env.reset(seed=1)
+    for _ in range(120):
+        env.step(1)
+    cars = [v for v in env.unwrapped.road.vehicles if isinstance(v, LevelKVehicle)]
+    drivers = {k: traffic.driver(k) for k in (1, 2)}
+    assert all(isinstance(d, PolicyDriver) for d in drivers.values())
+    tables = {k: d.policy.probs for k, d in drivers.items() if isinstance(d, PolicyDriver)}
+    cells: dict[tuple[int, int], np.ndarray] = {}
+    for v in cars:
+        for d in v.decisions:
+            if v.level == 0:
+                assert d.action == int(level0_actions([d.state], traffic.spaces)[0])
+            else:
+                cells.setdefault((v.level, d.state), np.zeros(N_ACTIONS, np.int64))[d.action] += 1
+    rng = np.random.default_rng(0)
+    pvalues = [
+        multinomial_test(c, tables[k][s], n_resamples=20_000, rng=rng).pvalue
+        for (k, s), c in cells.items()
+        if c.sum() >= 15
+    ]
+    assert len(pvalues) >= 5
+    assert sum(p < 0.01 for p in pvalues) <= max(1, 0.05 * len(pvalues)), sorted(pvalues)[:5]
