@@ -16,6 +16,8 @@ from support.validation import SPACES, make_policy, make_steps, write_policies, 
 from trafficval.cli.validate import main as validate_main
 from trafficval.config import ConfigError, ValidateConfig, load_config
 from trafficval.policy import Policy, uniform_policy
+from trafficval.report import build_report, make_context
+from trafficval.report.sections import decision_changes_section
 from trafficval.stats import discrete_ks_batch, multinomial_test
 from trafficval.validate import (
     DECISION_COLUMNS,
@@ -194,3 +196,18 @@ def test_cli_validate_with_an_order_invariant_method(
     res, meta = read_results(out)
     assert meta["config"]["validate"]["method"] == "llr" and meta["other_method"] == "exact"
     assert OTHER_PVALUE in res.columns and res[OTHER_PVALUE].notna().all()
+
+
+def test_report_shows_the_decisions_that_change(steps: pd.DataFrame, tmp_path: Path) -> None:
+    val = validate(steps, models(), ValidateConfig(method="exact", **CFG))
+    ctx = make_context(val.results, val.metadata)
+    files = build_report(ctx, tmp_path / "rep", sections=[decision_changes_section])
+    page = files.html.read_text(encoding="utf-8")
+    assert "Decisions that change: exact against prob" in page
+    csv = pd.read_csv(tmp_path / "rep" / "decision_changes.csv")
+    want = decision_changes(val.results, alpha=0.05, method="exact")
+    assert list(csv.columns) == list(DECISION_COLUMNS)
+    np.testing.assert_array_equal(csv["changed"], want["changed"])
+    np.testing.assert_array_equal(csv["cells"], want["cells"])
+    old = make_context(val.results.drop(columns=OTHER_PVALUE), val.metadata)
+    assert decision_changes_section(old) == []  # results made before pvalue_other

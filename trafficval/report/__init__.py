@@ -12,7 +12,8 @@ The report is a list of sections. A section builder is a function
 ``ReportContext -> list[Section]`` (empty when it has nothing to show; the data model
 is :mod:`trafficval.report.model`); the page is the concatenation of what the builders
 of :func:`default_sections` return, in that order: the overview, headline tables and
-per-n_limit results and the data of :mod:`trafficval.report.sections`, the training
+per-n_limit results, the decisions that change between the KS test and an
+order-invariant one, and the data of :mod:`trafficval.report.sections`, the training
 diagnostics (reward and entropy curves the trainer saved beside the policies the
 results were made from, :mod:`trafficval.report.training`), the recovery of known
 drivers (only when the results carry ``true_level``, :mod:`trafficval.report.recovery`),
@@ -118,6 +119,7 @@ def default_sections() -> list[SectionBuilder]:
         _sections.overview,
         _sections.headline_tables,
         _sections.per_n_limit,
+        _sections.decision_changes_section,
         _sections.data,
         _sections.realism,
         training_diagnostics,

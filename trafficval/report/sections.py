@@ -23,7 +23,13 @@ from trafficval.config import SpacesConfig
 from trafficval.report import figures as fg
 from trafficval.report.model import FigureItem, ReportContext, Section, TableItem, config_rows
 from trafficval.spaces import ACTION_NAMES, N_ACTIONS, SLOT_NAMES
-from trafficval.validate import COMBINED, COMBINED_BONFERRONI, DRIVER_KEYS
+from trafficval.validate import (
+    COMBINED,
+    COMBINED_BONFERRONI,
+    DRIVER_KEYS,
+    decision_changes,
+    other_method,
+)
 
 
 def _figure(ctx: ReportContext, name: str, caption: str, fig: fg.Figure) -> FigureItem:
@@ -34,6 +40,15 @@ def _vcfg(ctx: ReportContext) -> dict[str, object]:
     return dict(ctx.meta.get("config", {}).get("validate", {}))
 
 
+_TEST_NAMES = {
+    "exact": "the discrete Kolmogorov-Smirnov test (exact p-values)",
+    "conover": "the discrete Kolmogorov-Smirnov test (Conover's p-values)",
+    "prob": "the exact multinomial test (order-invariant)",
+    "llr": "the exact likelihood-ratio test (order-invariant)",
+    "chisq": "the exact Pearson X^2 test (order-invariant)",
+}
+
+
 def overview(ctx: ReportContext) -> list[Section]:
     v = _vcfg(ctx)
     n_drivers = len(ctx.results[list(DRIVER_KEYS)].drop_duplicates())
@@ -42,8 +57,9 @@ def overview(ctx: ReportContext) -> list[Section]:
         f"{n_drivers:,} drivers; models: {', '.join(ctx.models)}; n_limit: "
         f"{', '.join(map(str, ctx.n_limits))}. For every driver, every state the driver "
         "visited and every model, the driver's 7 action counts in that state are tested "
-        f"with the discrete Kolmogorov-Smirnov test ({v.get('method', '?')} p-values) against "
-        "the model's action distribution; a state is successfully modelled when the test "
+        f"with {_TEST_NAMES.get(str(v.get('method', '?')), str(v.get('method', '?')))} "
+        "against the model's action distribution; a state is successfully modelled when the "
+        "test "
         f"does not reject at alpha = {v.get('alpha', '?')} (Albaba et al. 2019).",
         "A state is compared only if the driver was in it at least n_limit times and the "
         "model's distribution there is estimated from at least max(n_limit, "
@@ -232,6 +248,48 @@ def per_n_limit(ctx: ReportContext) -> list[Section]:
         )
         out.append(Section(f"n-limit-{lim}", f"n_limit = {lim}", figures=figs))
     return out
+
+
+def decision_changes_section(ctx: ReportContext) -> list[Section]:
+    """Cells whose decision differs between the configured test and the other family's
+    (:func:`trafficval.validate.decision_changes`); nothing for results without
+    ``pvalue_other``."""
+    method = str(_vcfg(ctx).get("method", "exact"))
+    other = str(ctx.meta.get("other_method") or other_method(method))
+    alpha = float(str(_vcfg(ctx).get("alpha", 0.05)))
+    table = decision_changes(ctx.results, alpha=alpha, method=method, other=other)
+    if table.empty:
+        return []
+    shown = pd.DataFrame({
+        "n_limit": table["n_limit"], "model": table["model"].astype(str),
+        "cells": table["cells"],
+        f"rejected by {method} (%)": 100.0 * table["rejected"] / table["cells"],
+        f"rejected by {other} (%)": 100.0 * table["rejected_other"] / table["cells"],
+        f"only {method}": table["only_method"], f"only {other}": table["only_other"],
+        "changed (%)": table["changed_pct"],
+    })  # fmt: skip
+    ks = method in ("exact", "conover")
+    paras = [
+        "The Kolmogorov-Smirnov test runs over the actions in the order "
+        f"{', '.join(ACTION_NAMES)}, which is no natural order: relabelling the actions "
+        "changes its decisions. The exact multinomial test (prob), and the exact tests "
+        "ordering the outcomes by the likelihood ratio (llr) or Pearson's X^2 (chisq), do "
+        "not depend on the order (trafficval.stats.multinomial_test; they test the raw "
+        "counts).",
+        f"On the same cells, per n_limit and model: the cells rejected at alpha = {alpha:g} "
+        f"by the test used here ({method}) and by "
+        + (f"the exact multinomial test ({other})" if ks else f"the exact KS test ({other})")
+        + ", the cells rejected by one only, and the share of cells whose decision differs "
+        "(decision_changes.csv).",
+    ]
+    item = TableItem("decision_changes_wide", "Decisions that change", shown, csv=False)
+    csv = TableItem(
+        "decision_changes",
+        f"Per n_limit and model: cells rejected by {method}, by {other}, by one only",
+        table,
+    )
+    title = f"Decisions that change: {method} against {other}"
+    return [Section("decision-changes", title, paras, tables=[item], extra_csv=[csv])]
 
 
 def _component_table(steps: pd.DataFrame) -> pd.DataFrame:
