@@ -43,7 +43,7 @@ from trafficval.population import (
 from trafficval.recovery import LOG_FLOOR
 from trafficval.report import figures as fg
 from trafficval.report.model import FigureItem, ReportContext, Section, TableItem
-from trafficval.report.recovery import _models_of
+from trafficval.report.recovery import policies_of
 
 OKABE_ITO = ("#E69F00", "#56B4E9", "#009E73", "#F0E442", "#0072B2", "#D55E00", "#CC79A7", "#000000")
 """orange, sky blue, bluish green, yellow, blue, vermillion, reddish purple, black."""
@@ -211,10 +211,10 @@ def _driver_label(row: pd.Series) -> str:
 
 def population_section(ctx: ReportContext) -> list[Section]:
     """Type posteriors, the population mixture with intervals, dynamic level-k."""
-    models = {k: p for k, p in _models_of(ctx.meta).items() if k >= 0}
+    models = {k: p for k, p in policies_of(ctx.meta).items() if k >= 0}
     if ctx.steps is None or not models or len(ctx.steps) == 0:
         return []
-    size = next(iter(models.values())).shape[0]
+    size = next(iter(models.values())).probs.shape[0]
     if int(ctx.steps["state"].max()) >= size:
         return []  # the models' state space is not the data's (validate refuses this too)
     cfg, floor = settings(ctx.meta)
@@ -273,8 +273,11 @@ def _section(
             else ""
         )
         + ". The likelihood of a driver under a type is the product of pi(a | s) over all "
-        f"its decision steps (each pmf floored at {floor:g} and renormalised, as the tests "
-        "floor it; all steps count, not only the states the tests compare). The population "
+        "its decision steps; each model's pmf in a state is smoothed with "
+        f"{cfg.smoothing:g} pseudo-step(s) toward its overall action distribution (a state "
+        "it was seen in a few times, or never, is no sure pmf) and floored at "
+        f"{floor:g} as the tests floor it. All steps count, not only the states the tests "
+        "compare. The population "
         "shares of the types are their maximum-likelihood mixture (EM); the intervals come "
         f"from {mix.n_boot:,} bootstrap resamples of the drivers (a driver's steps are "
         "dependent; its type is one draw), percentile "

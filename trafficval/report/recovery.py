@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from trafficval.policy import Policy
 from trafficval.recovery import (
     ACCEPTANCE_TARGET,
     BAYES_GAP,
@@ -51,11 +52,12 @@ def _confusion_figure(conf: pd.DataFrame, n_limit: int) -> fg.Figure:
     return fig
 
 
-def _models_of(meta: dict[str, Any]) -> dict[int, np.ndarray]:
-    """The compared models' probability tables (level >= 0), from the results' inputs."""
+def policies_of(meta: dict[str, Any]) -> dict[int, Policy]:
+    """The compared models (level >= 0) as saved, from the results' inputs; ``{}`` if one
+    of them cannot be read any more."""
     from trafficval.policy import PolicyError, load_policy
 
-    out: dict[int, np.ndarray] = {}
+    out: dict[int, Policy] = {}
     for item in meta.get("inputs", {}).get("policies", []):
         path = Path(str(item.get("path", "")))
         if path.suffix != ".npz":
@@ -64,8 +66,13 @@ def _models_of(meta: dict[str, Any]) -> dict[int, np.ndarray]:
             pol = load_policy(path.with_suffix(""))
         except (PolicyError, OSError, ValueError):
             return {}
-        out[pol.level] = pol.probs
+        out[pol.level] = pol
     return out
+
+
+def _models_of(meta: dict[str, Any]) -> dict[int, np.ndarray]:
+    """The compared models' probability tables (level >= 0), from the results' inputs."""
+    return {k: p.probs for k, p in policies_of(meta).items()}
 
 
 def _bayes_rows(ctx: ReportContext, recs: list[Recovery]) -> pd.DataFrame | None:
