@@ -58,6 +58,15 @@ def test_demo_runs_end_to_end_and_recovers_the_known_drivers(
     assert (out / "realism.csv").is_file() and (out / "realism.png").is_file()
     page = (out / "index.html").read_text()
     assert "SYNTHETIC" in page and "Recovery of known drivers" in page
+    # who is which level: population.csv beside the report, with the settings recorded
+    import pandas as pd
+
+    population = pd.read_csv(out / "population.csv")
+    assert list(population.columns) == ["level", "share", "ci_low", "ci_high"]
+    assert population["level"].tolist() == [*(f"level-{k}" for k in range(4)), "uniform"]
+    assert population["share"].sum() == pytest.approx(1.0)
+    assert meta["config"]["population"]["bootstrap"] == 1000
+    assert (out / "population_posteriors.csv").is_file() and "Dynamic level-k" in page
     # the folder: its files listed, the synthetic recording gzipped, no absolute paths
     assert "synthetic/" in (out / "README.txt").read_text()
     assert [p.name for p in (out / "synthetic").glob("synthetic-us101.txt*")] == [
