@@ -37,6 +37,7 @@ from trafficval.policy import Policy, PolicyError, save_policy
 from trafficval.scene import SLOT_GEOMETRY
 from trafficval.sim.drivers import PolicyDriver
 from trafficval.sim.level0 import level0_actions
+from trafficval.sim.motion import sample_acceleration
 from trafficval.spaces import N_ACTIONS, Action, Slot, StateSpace, classify_action, observe
 from trafficval.stats import multinomial_test
 
@@ -228,6 +229,17 @@ def test_thirty_level_k_vehicles_in_highway_v0_follow_their_policies(tmp_path: P
     wrong = multinomial_test(counts[busiest], PMF[(busiest + 1) % 3], statistic="llr",
                              n_resamples=20_000, rng=rng)  # fmt: skip
     assert wrong.pvalue < 0.001
+    # the draws are the simulator's, replayed from the seed: the k-th vehicle created has
+    # stream k of the root (stream 0 draws the levels; gym.make resets once, so this
+    # episode's vehicles are the last 30), and per decision a policy's uniform (none for
+    # the rule), then sample_acceleration's normal and uniform
+    first = traffic.created - len(cars) + 1
+    for j, v in enumerate(cars):
+        replay = np.random.default_rng(np.random.SeedSequence(7, spawn_key=(first + j,)))
+        for d in v.decisions:
+            if v.level != 0:
+                replay.random((1,))
+            assert sample_acceleration([d.action], replay, SPACES)[0] == d.sampled_mps2
     # the sampled accelerations are sample_acceleration's, the applied ones move the car
     lane_changes = 0
     for v in cars:
