@@ -42,8 +42,15 @@ in the same words as the NGSIM data (DESIGN.md, "The one idea that holds it toge
 
 Which drivers new vehicles are is set once with :func:`use_policies` (the level-0 rule
 and trained levels from a folder, each new vehicle drawing its level from the mixture
-weights). Every decision is kept in :attr:`LevelKVehicle.decisions`, so a test or an
-experiment can check what the traffic saw and chose.
+weights; :func:`current_traffic` returns it). Every decision is kept in
+:attr:`LevelKVehicle.decisions`, so a test or an experiment can check what the traffic
+saw and chose.
+
+What stays the simulator's and may surprise in highway-env: the speed floor
+``sim.v_min_mps`` (10 km/h; on the training ring nobody stops), so a level-k vehicle does
+not come to a halt behind a stopped car or merge-v0's obstacle (``use_policies(...,
+sim=...)`` sets other bounds); and a decision holds for the whole step, so a car that
+brakes hard just after it is met a second late, as in the simulator.
 """
 
 from __future__ import annotations
