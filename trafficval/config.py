@@ -378,9 +378,10 @@ class PopulationConfig:
     ``bootstrap`` driver-level replicates give intervals of ``confidence``; the types
     are the levels' observable models and uniform, plus, with ``empirical``, the other
     drivers' state-conditional action distribution; the models estimated from visits
-    and the empirical type are smoothed with ``smoothing`` pseudo-steps. ``tol`` and ``max_iter`` bound the EM; ``seed`` the resampling;
-    ``confident`` is the posterior that counts as sure of a type along a track; the
-    report draws the tracks of ``examples`` drivers.
+    and the empirical type are smoothed with ``smoothing`` pseudo-steps. ``tol`` and
+    ``max_iter`` bound the EM; ``seed`` the resampling; ``confident`` is the posterior
+    that counts as sure of a type along a track; the report draws the tracks of
+    ``examples`` drivers.
     """
 
     bootstrap: int = 1000
