@@ -387,7 +387,11 @@ def _tail_prob(
     lo = np.where(h - lo / nf < thr, lo - 1, lo)
     lo = np.where(lower[:, None], np.clip(lo, -1, nc), -1)
     res = np.empty(rows.size)
-    one = upper != lower
+    small = n <= _CHAIN_MAX_N
+    if small.any():
+        i = np.flatnonzero(small)
+        res[i] = _chain_exit(n[i], np.ascontiguousarray(pmf[i]), lo[i], hi[i])
+    one = (upper != lower) & ~small
     if one.any():
         # A lower boundary is the upper one of the reversed categories (m -> n - m).
         i = np.flatnonzero(one)
@@ -395,10 +399,213 @@ def _tail_prob(
         pm = np.where(rev[:, None], pmf[i, ::-1], pmf[i])
         bound = np.where(rev[:, None], nc[i] - lo[i, ::-1], hi[i])
         res[i] = _one_sided(n[i], pm, bound)
-    i = np.flatnonzero(~one)
+    i = np.flatnonzero(~one & ~small)
     if i.size:
         res[i] = _two_sided(n[i], pmf[i], lo[i], hi[i])
     out[rows] = np.clip(res, 0.0, 1.0)
+    return out
+
+
+#: A growing recurrence started from a denormal value would carry its few bits of
+#: precision into normal values: below this, a term is recomputed from its definition.
+_RESEED = 1e-280
+#: Rows up to this n take the compiled per-row chain (:func:`_chain_exit`); larger ones the
+#: vectorised Poisson-view recursion, whose batched matrix products win for wide bands.
+_CHAIN_MAX_N = 1000
+
+
+@nb.njit(cache=True, nogil=True)
+def _poisson_row(
+    out: NDArray[np.float64],
+    lg: NDArray[np.float64],
+    inv: NDArray[np.float64],
+    lam: float,
+    top: int,
+) -> None:
+    """``out[x] = P(Poisson(lam) = x)`` for x = 0..top: one exp at the mode, ratios outward
+    (``inv[x] = 1 / x``; terms below ~1e-308 of the mode underflow to 0)."""
+    if lam <= 0.0:
+        for x in range(top + 1):
+            out[x] = 0.0
+        out[0] = 1.0
+        return
+    mode = min(top, int(lam))
+    t = math.exp(mode * math.log(lam) - lam - lg[mode])
+    out[mode] = t
+    for x in range(mode, top):
+        t *= lam * inv[x + 1]
+        out[x + 1] = t
+    t = out[mode]
+    ilam = 1.0 / lam
+    for x in range(mode, 0, -1):
+        t *= x * ilam
+        out[x - 1] = t
+
+
+@nb.njit(cache=True, nogil=True)
+def _binomial_row(
+    b: NDArray[np.float64],
+    lg: NDArray[np.float64],
+    inv: NDArray[np.float64],
+    r: int,
+    q: float,
+    q1: float,
+) -> None:
+    """``b[x] = P(Binomial(r, q) = x)`` for x = 0..r (``q1 = 1 - q``, given for accuracy);
+    one exp at the mode, ratios outward."""
+    if q <= 0.0 or q1 <= 0.0:
+        for x in range(r + 1):
+            b[x] = 0.0
+        b[0 if q <= 0.0 else r] = 1.0
+        return
+    mode = min(r, int((r + 1) * q))
+    t = math.exp(lg[r] - lg[mode] - lg[r - mode] + mode * math.log(q) + (r - mode) * math.log(q1))
+    b[mode] = t
+    ratio, iratio = q / q1, q1 / q
+    for x in range(mode, r):
+        t *= (r - x) * inv[x + 1] * ratio
+        b[x + 1] = t
+    t = b[mode]
+    for x in range(mode, 0, -1):
+        t *= x * inv[r - x + 1] * iratio
+        b[x - 1] = t
+
+
+@nb.njit(cache=True, nogil=True)
+def _binomial_pmf(lg: NDArray[np.float64], x: int, r: int, q: float, q1: float) -> float:
+    """``P(Binomial(r, q) = x)`` for ``0 <= x <= r`` and ``0 < q < 1``."""
+    return math.exp(lg[r] - lg[x] - lg[r - x] + x * math.log(q) + (r - x) * math.log(q1))
+
+
+@nb.njit(cache=True, nogil=True, fastmath=True)
+def _convolve(
+    f: NDArray[np.float64],
+    kern: NDArray[np.float64],
+    g: NDArray[np.float64],
+    m0: int,
+    m1: int,
+    t0: int,
+    t1: int,
+) -> None:
+    """``g[j] = sum(f[m] kern[j - m] for m0 <= m <= min(m1, j))`` for t0 <= j <= t1
+    (``t0 >= m0``). Fast-math lets the compiler reorder each sum of positive finite
+    terms into vector lanes (3x faster; the rounding differs in the last bits)."""
+    for j in range(t0, t1 + 1):
+        acc = 0.0
+        for m in range(m0, min(m1, j) + 1):
+            acc += f[m] * kern[j - m]
+        g[j] = acc
+
+
+@nb.njit(cache=True, nogil=True)
+def _chain_exit(
+    n: NDArray[np.int64],
+    pmf: NDArray[np.float64],
+    lo: NDArray[np.int64],
+    hi: NDArray[np.int64],
+) -> NDArray[np.float64]:
+    """P(M_k <= lo_k or M_k >= hi_k for some interior k) per row, compiled.
+
+    :func:`_absorbed` for one row at a time, without its padding: ``f[m]`` is the
+    Poisson-view probability of ``m`` draws in the categories so far without leaving the
+    band, ``c(m) = f[m] Pois(n - m; n P(category >= k)) / Pois(n; n)`` its multinomial
+    mass. Step k sends ``Binomial(n - m, q_k)`` draws into category k: the mass landing
+    outside the band, ``c(m) U(m)`` above and ``c(m) L(m)`` below, is absorbed, with the
+    binomial tails ``U(m) = P(m + X >= hi)`` and ``L(m) = P(m + X <= lo)`` carried
+    across the states by their positive recurrences (one binomial row per step and
+    boundary to start them); the mass inside moves on by a convolution with
+    ``Pois(n p_k)``. Every term is positive, so tiny p-values keep their relative
+    accuracy (values below ~1e-300 underflow). About ``K * w^2 / 2`` multiply-adds per
+    row for a band of width ``w``, plus ``O(K n)``.
+    """
+    t_rows, k_all = pmf.shape
+    nmax = 1
+    for i in range(t_rows):
+        nmax = max(nmax, n[i])
+    lg, inv = np.empty(nmax + 2), np.zeros(nmax + 2)
+    for x in range(nmax + 2):
+        lg[x] = math.lgamma(x + 1.0)
+        if x > 0:
+            inv[x] = 1.0 / x
+    f, g, cm = np.zeros(nmax + 1), np.zeros(nmax + 1), np.zeros(nmax + 1)
+    kern, prow, b = np.empty(nmax + 1), np.empty(nmax + 1), np.empty(nmax + 1)
+    tail = np.empty(k_all + 1)
+    out = np.empty(t_rows)
+    for i in range(t_rows):
+        nn = n[i]
+        tail[k_all] = 0.0
+        for k in range(k_all - 1, -1, -1):
+            tail[k] = tail[k + 1] + pmf[i, k]
+        scale = nn / tail[0]
+        ipn = 1.0 / math.exp(nn * math.log(nn) - nn - lg[nn])  # 1 / Pois(n; n)
+        f[0] = 1.0
+        m0, m1 = 0, 0  # live states m0..m1
+        absorbed = 0.0
+        for s in range(k_all - 1):
+            lo_s, hi_s = lo[i, s], hi[i, s]
+            if tail[s] > 0.0:
+                q, q1 = pmf[i, s] / tail[s], tail[s + 1] / tail[s]
+            else:
+                q, q1 = 0.0, 1.0
+            _poisson_row(prow, lg, inv, scale * tail[s], nn - m0)
+            for m in range(m0, m1 + 1):
+                cm[m] = f[m] * prow[nn - m] * ipn
+            part = 0.0
+            if hi_s <= nn:  # U(m) = P(Bin(n - m, q) >= hi - m), 1 <= hi - m <= n - m
+                if q1 <= 0.0 or q <= 0.0:
+                    for m in range(m0, m1 + 1):
+                        part += cm[m] if q1 <= 0.0 else 0.0
+                else:
+                    r0 = nn - m0
+                    _binomial_row(b, lg, inv, r0, q, q1)
+                    u = 0.0
+                    for x in range(r0, hi_s - m0 - 1, -1):
+                        u += b[x]
+                    part += cm[m0] * u
+                    e = _binomial_pmf(lg, hi_s - m0 - 1, r0 - 1, q, q1) if m1 > m0 else 0.0
+                    for m in range(m0, m1):  # U(m + 1) = U(m) + (1 - q) b(hi-m-1; n-m-1)
+                        u += q1 * e
+                        part += cm[m + 1] * u
+                        if m + 1 < m1:
+                            e *= (hi_s - m - 1) * inv[nn - m - 1] / q
+                            if e < _RESEED:  # (near) underflow: restart the recurrence
+                                e = _binomial_pmf(lg, hi_s - m - 2, nn - m - 2, q, q1)
+            if lo_s >= m0:  # L(m) = P(Bin(n - m, q) <= lo - m) for m <= lo
+                mt = min(lo_s, m1)
+                if lo_s >= nn or q1 <= 0.0 or q <= 0.0:
+                    for m in range(m0, mt + 1):
+                        if lo_s >= nn or q <= 0.0:
+                            part += cm[m]  # all of it lands at or below lo
+                else:
+                    r = nn - mt
+                    _binomial_row(b, lg, inv, r, q, q1)
+                    lsum = 0.0
+                    for x in range(lo_s - mt + 1):
+                        lsum += b[x]
+                    part += cm[mt] * lsum
+                    d = b[lo_s - mt + 1]  # b(lo - m; n - m - 1) at m = mt - 1
+                    for m in range(mt - 1, m0 - 1, -1):  # L(m) = L(m + 1) + (1 - q) d_m
+                        lsum += q1 * d
+                        part += cm[m] * lsum
+                        d *= (nn - m) * q * inv[lo_s - m + 1]
+                        if d < _RESEED and m > m0:
+                            d = _binomial_pmf(lg, lo_s - m + 1, nn - m + 1, q, q1)
+            absorbed += part
+            t0, t1 = max(lo_s + 1, m0), min(hi_s - 1, nn)
+            if t0 <= t1:  # the mass staying inside moves on: g = f * Pois(n p_k)
+                _poisson_row(kern, lg, inv, scale * pmf[i, s], t1 - m0)
+                _convolve(f, kern, g, m0, m1, t0, t1)
+            for m in range(m0, m1 + 1):
+                f[m] = 0.0
+            if t0 > t1:
+                m0, m1 = 1, 0
+                break
+            for j in range(t0, t1 + 1):
+                f[j] = g[j]
+            m0, m1 = t0, t1
+        for m in range(m0, m1 + 1):
+            f[m] = 0.0
+        out[i] = absorbed
     return out
 
 
