@@ -1,9 +1,13 @@
-"""Throughput of the exact discrete KS test on a validation-like workload.
+"""Throughput of the exact discrete KS test and of the order-invariant exact tests.
 
-Run as ``python benchmarks/stats_rate.py [--tests N] [--scalar N] [--seed S]``.  The
-workload mimics validation: K = 7 categories, n uniform in 1..100, Dirichlet(1) pmfs
-floored at 0.01 and renormalised, counts drawn from the null pmf itself (the common
-case when a model fits; alternatives with large D cost more, see ``--shift``).
+Run as ``python benchmarks/stats_rate.py [--tests N] [--scalar N] [--multinomial N]
+[--seed S]``.  The workload mimics validation: K = 7 categories, n uniform in 1..100,
+Dirichlet(1) pmfs floored at 0.01 and renormalised, counts drawn from the null pmf
+itself (the common case when a model fits; alternatives with large D cost more, see
+``--shift``).  The batch multinomial tests (``multinomial_test``: prob, llr, chisq) run
+on the first ``--multinomial`` tests of that workload, all exact (an exact p-value at
+n = 100 sums 1.7e9 outcomes, by a pruned enumeration), and on the same pmfs with
+n uniform in 1..10, the common case in validation (most cells have few steps).
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from trafficval.stats import discrete_ks, discrete_ks_batch
+from trafficval.stats import discrete_ks, discrete_ks_batch, multinomial_test
 
 
 def make_workload(tests: int, seed: int, shift: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -31,23 +35,31 @@ def make_workload(tests: int, seed: int, shift: float = 0.0) -> tuple[np.ndarray
     return counts, pmf
 
 
-def timed(fn: Callable[[], object]) -> float:
-    """Wall time of one call, in seconds."""
-    t0 = time.perf_counter()
+def timed(fn: Callable[[], object]) -> tuple[float, float]:
+    """Wall time and CPU time (this process) of one call, in seconds: on a shared machine
+    the CPU rate is the steadier number."""
+    t0, c0 = time.perf_counter(), time.process_time()
     fn()
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--tests", type=int, default=200_000)
     parser.add_argument("--scalar", type=int, default=2_000, help="tests for the scalar loop")
+    parser.add_argument(
+        "--multinomial", type=int, default=2_000, help="tests for the multinomial rows"
+    )
     parser.add_argument("--seed", type=int, default=20240601)
     parser.add_argument("--shift", type=float, default=0.0, help="tilt of the sampling pmf")
     args = parser.parse_args()
     counts, pmf = make_workload(args.tests, args.seed, args.shift)
     k = args.scalar
-    rows: list[tuple[str, int, float]] = [
+    mc, mp = counts[: args.multinomial], pmf[: args.multinomial]
+    small_n = np.random.default_rng(args.seed + 1).integers(1, 11, size=args.tests)
+    sc = np.random.default_rng(args.seed + 2).multinomial(small_n, pmf)
+    multinomial_test(counts[:2], pmf[:2])  # compile outside the timings
+    rows: list[tuple[str, int, tuple[float, float]]] = [
         (
             "batch exact two-sided",
             args.tests,
@@ -69,10 +81,26 @@ def main() -> None:
             timed(lambda: [discrete_ks(counts[i], pmf[i]) for i in range(k)]),
         ),
     ]
+    for stat in ("prob", "llr", "chisq"):
+        rows.append(
+            (
+                f"batch multinomial {stat}",
+                len(mc),
+                timed(lambda s=stat: multinomial_test(mc, mp, statistic=s)),
+            )
+        )
+    for stat in ("prob", "llr", "chisq"):
+        rows.append(
+            (
+                f"  ... n in 1..10 {stat}",
+                args.tests,
+                timed(lambda s=stat: multinomial_test(sc, pmf, statistic=s)),
+            )
+        )
     print(f"workload: {args.tests} tests, K=7, n in 1..100, seed {args.seed}, shift {args.shift}")
-    print(f"{'mode':<26}{'tests':>10}{'seconds':>10}{'tests/s':>12}")
-    for name, count, secs in rows:
-        print(f"{name:<26}{count:>10}{secs:>10.2f}{count / secs:>12,.0f}")
+    print(f"{'mode':<26}{'tests':>10}{'seconds':>10}{'tests/s':>12}{'cpu tests/s':>14}")
+    for name, count, (secs, cpu) in rows:
+        print(f"{name:<26}{count:>10}{secs:>10.2f}{count / secs:>12,.0f}{count / cpu:>14,.0f}")
 
 
 if __name__ == "__main__":
