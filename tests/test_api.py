@@ -92,6 +92,9 @@ def test_validate_takes_files_tables_and_policy_objects_alike(files: tuple[Path,
             continue
         pd.testing.assert_frame_equal(got, reference)
         assert res.metadata["config"]["spaces"]["lane_position"] is False
+    truth = pd.DataFrame({"vehicle_id": range(1, 9), "level": [1] * 8})  # as a truth.csv
+    with_truth = tv.validate(steps_path, pols, truth=truth).results
+    assert (with_truth["true_level"] == 1).all()
     with pytest.raises(PolicyError, match="other state-space"):
         tv.validate(table, pols)  # the default spaces (lane position) are not the policies'
 

@@ -230,6 +230,8 @@ def validate(
     if records:
         inputs["policies"] = records
     truth_table = truth if isinstance(truth, pd.DataFrame) else None
+    if truth_table is not None and "true_level" not in truth_table.columns:
+        truth_table = truth_table.rename(columns={"level": "true_level"})  # as read_truth does
     if isinstance(truth, (str, Path)):
         truth_table = read_truth(truth)
         inputs["truth"] = {"path": str(truth), "sha256": file_sha256(truth)}
