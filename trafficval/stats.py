@@ -415,66 +415,64 @@ _CHAIN_MAX_N = 1000
 
 
 @nb.njit(cache=True, nogil=True)
-def _poisson_row(
+def _binomial_pmf(lg: NDArray[np.float64], x: int, r: int, q: float, q1: float) -> float:
+    """``P(Binomial(r, q) = x)`` for ``0 <= x <= r`` and ``0 < q < 1``."""
+    return math.exp(lg[r] - lg[x] - lg[r - x] + x * math.log(q) + (r - x) * math.log(q1))
+
+
+@nb.njit(cache=True, nogil=True)
+def _poisson_range(
     out: NDArray[np.float64],
     lg: NDArray[np.float64],
     inv: NDArray[np.float64],
     lam: float,
-    top: int,
+    ya: int,
+    yb: int,
 ) -> None:
-    """``out[x] = P(Poisson(lam) = x)`` for x = 0..top: one exp at the mode, ratios outward
-    (``inv[x] = 1 / x``; terms below ~1e-308 of the mode underflow to 0)."""
+    """``out[y] = P(Poisson(lam) = y)`` for ya <= y <= yb: one exp at the point of the
+    range nearest the mode, ratios outward (the terms fall away from it, so an underflow
+    never grows back)."""
     if lam <= 0.0:
-        for x in range(top + 1):
-            out[x] = 0.0
-        out[0] = 1.0
+        for y in range(ya, yb + 1):
+            out[y] = 1.0 if y == 0 else 0.0
         return
-    mode = min(top, int(lam))
-    t = math.exp(mode * math.log(lam) - lam - lg[mode])
-    out[mode] = t
-    for x in range(mode, top):
-        t *= lam * inv[x + 1]
-        out[x + 1] = t
-    t = out[mode]
+    c = min(max(int(lam), ya), yb)
+    t = math.exp(c * math.log(lam) - lam - lg[c])
+    out[c] = t
+    for y in range(c, yb):
+        t *= lam * inv[y + 1]
+        out[y + 1] = t
+    t = out[c]
     ilam = 1.0 / lam
-    for x in range(mode, 0, -1):
-        t *= x * ilam
-        out[x - 1] = t
+    for y in range(c, ya, -1):
+        t *= y * ilam
+        out[y - 1] = t
 
 
 @nb.njit(cache=True, nogil=True)
-def _binomial_row(
-    b: NDArray[np.float64],
-    lg: NDArray[np.float64],
-    inv: NDArray[np.float64],
-    r: int,
-    q: float,
-    q1: float,
-) -> None:
-    """``b[x] = P(Binomial(r, q) = x)`` for x = 0..r (``q1 = 1 - q``, given for accuracy);
-    one exp at the mode, ratios outward."""
-    if q <= 0.0 or q1 <= 0.0:
-        for x in range(r + 1):
-            b[x] = 0.0
-        b[0 if q <= 0.0 else r] = 1.0
-        return
-    mode = min(r, int((r + 1) * q))
-    t = math.exp(lg[r] - lg[mode] - lg[r - mode] + mode * math.log(q) + (r - mode) * math.log(q1))
-    b[mode] = t
-    ratio, iratio = q / q1, q1 / q
-    for x in range(mode, r):
-        t *= (r - x) * inv[x + 1] * ratio
-        b[x + 1] = t
-    t = b[mode]
-    for x in range(mode, 0, -1):
-        t *= x * inv[r - x + 1] * iratio
-        b[x - 1] = t
-
-
-@nb.njit(cache=True, nogil=True)
-def _binomial_pmf(lg: NDArray[np.float64], x: int, r: int, q: float, q1: float) -> float:
-    """``P(Binomial(r, q) = x)`` for ``0 <= x <= r`` and ``0 < q < 1``."""
-    return math.exp(lg[r] - lg[x] - lg[r - x] + x * math.log(q) + (r - x) * math.log(q1))
+def _binomial_sum(lg: NDArray[np.float64], r: int, q: float, q1: float, x0: int, x1: int) -> float:
+    """``P(x0 <= Binomial(r, q) <= x1)`` for ``0 < q < 1``: terms from the point of the
+    range nearest the mode outward, each direction stopped once the log-concave rest is
+    provably below 1e-17 of the sum (its terms fall at least geometrically)."""
+    c = min(max(int((r + 1) * q), x0), x1)
+    t = _binomial_pmf(lg, c, r, q, q1)
+    acc = t
+    ratio = q / q1
+    tc = t
+    for x in range(c, x1):  # up: b(x + 1) / b(x) = (r - x) / (x + 1) q / q1, falling
+        rho = (r - x) / (x + 1.0) * ratio
+        t *= rho
+        acc += t
+        if rho < 1.0 and t * rho < 1e-17 * acc * (1.0 - rho):
+            break
+    t = tc
+    for x in range(c, x0, -1):  # down: b(x - 1) / b(x) = x / (r - x + 1) q1 / q, falling
+        rho = x / ((r - x + 1.0) * ratio)
+        t *= rho
+        acc += t
+        if rho < 1.0 and t * rho < 1e-17 * acc * (1.0 - rho):
+            break
+    return acc
 
 
 @nb.njit(cache=True, nogil=True, fastmath=True)
@@ -490,9 +488,14 @@ def _convolve(
     """``g[j] = sum(f[m] kern[j - m] for m0 <= m <= min(m1, j))`` for t0 <= j <= t1
     (``t0 >= m0``). Fast-math lets the compiler reorder each sum of positive finite
     terms into vector lanes (3x faster; the rounding differs in the last bits)."""
-    for j in range(t0, t1 + 1):
+    for j in range(t0, min(t1, m1) + 1):  # two loops: a min() bound stops vectorising
         acc = 0.0
-        for m in range(m0, min(m1, j) + 1):
+        for m in range(m0, j + 1):
+            acc += f[m] * kern[j - m]
+        g[j] = acc
+    for j in range(max(t0, m1 + 1), t1 + 1):
+        acc = 0.0
+        for m in range(m0, m1 + 1):
             acc += f[m] * kern[j - m]
         g[j] = acc
 
@@ -528,7 +531,7 @@ def _chain_exit(
         if x > 0:
             inv[x] = 1.0 / x
     f, g, cm = np.zeros(nmax + 1), np.zeros(nmax + 1), np.zeros(nmax + 1)
-    kern, prow, b = np.empty(nmax + 1), np.empty(nmax + 1), np.empty(nmax + 1)
+    kern, prow = np.empty(nmax + 1), np.empty(nmax + 1)
     tail = np.empty(k_all + 1)
     out = np.empty(t_rows)
     for i in range(t_rows):
@@ -547,7 +550,7 @@ def _chain_exit(
                 q, q1 = pmf[i, s] / tail[s], tail[s + 1] / tail[s]
             else:
                 q, q1 = 0.0, 1.0
-            _poisson_row(prow, lg, inv, scale * tail[s], nn - m0)
+            _poisson_range(prow, lg, inv, scale * tail[s], nn - m1, nn - m0)
             for m in range(m0, m1 + 1):
                 cm[m] = f[m] * prow[nn - m] * ipn
             part = 0.0
@@ -557,10 +560,7 @@ def _chain_exit(
                         part += cm[m] if q1 <= 0.0 else 0.0
                 else:
                     r0 = nn - m0
-                    _binomial_row(b, lg, inv, r0, q, q1)
-                    u = 0.0
-                    for x in range(r0, hi_s - m0 - 1, -1):
-                        u += b[x]
+                    u = _binomial_sum(lg, r0, q, q1, hi_s - m0, r0)
                     part += cm[m0] * u
                     e = _binomial_pmf(lg, hi_s - m0 - 1, r0 - 1, q, q1) if m1 > m0 else 0.0
                     for m in range(m0, m1):  # U(m + 1) = U(m) + (1 - q) b(hi-m-1; n-m-1)
@@ -578,12 +578,10 @@ def _chain_exit(
                             part += cm[m]  # all of it lands at or below lo
                 else:
                     r = nn - mt
-                    _binomial_row(b, lg, inv, r, q, q1)
-                    lsum = 0.0
-                    for x in range(lo_s - mt + 1):
-                        lsum += b[x]
+                    lsum = _binomial_sum(lg, r, q, q1, 0, lo_s - mt)
                     part += cm[mt] * lsum
-                    d = b[lo_s - mt + 1]  # b(lo - m; n - m - 1) at m = mt - 1
+                    # b(lo - m; n - m - 1) at m = mt - 1
+                    d = _binomial_pmf(lg, lo_s - mt + 1, r, q, q1) if mt > m0 else 0.0
                     for m in range(mt - 1, m0 - 1, -1):  # L(m) = L(m + 1) + (1 - q) d_m
                         lsum += q1 * d
                         part += cm[m] * lsum
@@ -593,7 +591,7 @@ def _chain_exit(
             absorbed += part
             t0, t1 = max(lo_s + 1, m0), min(hi_s - 1, nn)
             if t0 <= t1:  # the mass staying inside moves on: g = f * Pois(n p_k)
-                _poisson_row(kern, lg, inv, scale * pmf[i, s], t1 - m0)
+                _poisson_range(kern, lg, inv, scale * pmf[i, s], max(t0 - m1, 0), t1 - m0)
                 _convolve(f, kern, g, m0, m1, t0, t1)
             for m in range(m0, m1 + 1):
                 f[m] = 0.0
