@@ -1,10 +1,14 @@
-"""Exact one-sample Kolmogorov–Smirnov tests against a discrete (step-CDF) null.
+"""Exact goodness-of-fit tests of category counts against a discrete null.
 
 The validation pipeline compares millions of small samples of discrete actions with a
 model policy, so the p-values must be exact (the continuous-null formulas of
 ``scipy.stats.kstest`` are wrong for step CDFs), accurate in relative terms when tiny,
-and cheap enough to run in bulk.  One vectorised implementation serves both the
-scalar and the batch entry points.
+and cheap enough to run in bulk.  The one-sample Kolmogorov–Smirnov test
+(:func:`discrete_ks`, :func:`discrete_ks_batch`) orders the categories; the exact
+multinomial, likelihood-ratio and Pearson tests (:func:`multinomial_test`) do not.  One
+implementation of each serves the scalar and the batch entry points: compiled (numba)
+per-row kernels for the sizes validation meets, beside the readable or vectorised
+definitions that tests hold them equal to.
 """
 
 from __future__ import annotations
@@ -127,7 +131,10 @@ def discrete_ks(
     all states and the mass beyond the boundary is absorbed with its Poisson weight.  The
     cost per test is about ``K (2 d n)^2`` (two-sided) or ``K n^2`` (one-sided) multiply-
     adds, with memory bounded by chunking, so ``n = 10,000`` takes a fraction of a
-    second.  p-values below about 1e-300 underflow to 0.
+    second.  Rows with ``n <= 1000`` run the same recursion compiled, one row at a time
+    and without padding (``_chain_exit``, about 50k-150k tests/s on the validation-like
+    workload of ``benchmarks/stats_rate.py``).  p-values below about 1e-300 underflow
+    to 0.
 
     The statistic uses the pmf as given, the null distribution its normalised version.
     A statistic of at most ``TOL`` has p-value 1: every path reaches it at the last
@@ -409,6 +416,10 @@ def _tail_prob(
 #: A growing recurrence started from a denormal value would carry its few bits of
 #: precision into normal values: below this, a term is recomputed from its definition.
 _RESEED = 1e-280
+#: The compiled chain drops states of multinomial mass below _PRUNE from the band's
+#: edges and keeps the result if their total is at most _PRUNE_REL of the p-value.
+_PRUNE = 1e-20
+_PRUNE_REL = 1e-12
 #: Rows up to this n take the compiled per-row chain (:func:`_chain_exit`); larger ones the
 #: vectorised Poisson-view recursion, whose batched matrix products win for wide bands.
 _CHAIN_MAX_N = 1000
@@ -520,6 +531,11 @@ def _chain_exit(
     ``Pois(n p_k)``. Every term is positive, so tiny p-values keep their relative
     accuracy (values below ~1e-300 underflow). About ``K * w^2 / 2`` multiply-adds per
     row for a band of width ``w``, plus ``O(K n)``.
+
+    States at the edges of the band whose multinomial mass is below ``_PRUNE`` leave it,
+    and their mass is counted: the p-value can only miss (part of) it, so the row is
+    kept when that mass is at most ``_PRUNE_REL`` of the p-value and recomputed without
+    pruning otherwise (only rows with p below ~1e-6 can need it).
     """
     t_rows, k_all = pmf.shape
     nmax = 1
@@ -541,68 +557,80 @@ def _chain_exit(
             tail[k] = tail[k + 1] + pmf[i, k]
         scale = nn / tail[0]
         ipn = 1.0 / math.exp(nn * math.log(nn) - nn - lg[nn])  # 1 / Pois(n; n)
-        f[0] = 1.0
-        m0, m1 = 0, 0  # live states m0..m1
-        absorbed = 0.0
-        for s in range(k_all - 1):
-            lo_s, hi_s = lo[i, s], hi[i, s]
-            if tail[s] > 0.0:
-                q, q1 = pmf[i, s] / tail[s], tail[s + 1] / tail[s]
-            else:
-                q, q1 = 0.0, 1.0
-            _poisson_range(prow, lg, inv, scale * tail[s], nn - m1, nn - m0)
-            for m in range(m0, m1 + 1):
-                cm[m] = f[m] * prow[nn - m] * ipn
-            part = 0.0
-            if hi_s <= nn:  # U(m) = P(Bin(n - m, q) >= hi - m), 1 <= hi - m <= n - m
-                if q1 <= 0.0 or q <= 0.0:
-                    for m in range(m0, m1 + 1):
-                        part += cm[m] if q1 <= 0.0 else 0.0
+        for attempt in range(2):  # pruned, then (rarely) exact
+            eps = _PRUNE if attempt == 0 else 0.0
+            f[0] = 1.0
+            m0, m1 = 0, 0  # live states m0..m1
+            absorbed = dropped = 0.0
+            for s in range(k_all - 1):
+                lo_s, hi_s = lo[i, s], hi[i, s]
+                if tail[s] > 0.0:
+                    q, q1 = pmf[i, s] / tail[s], tail[s + 1] / tail[s]
                 else:
-                    r0 = nn - m0
-                    u = _binomial_sum(lg, r0, q, q1, hi_s - m0, r0)
-                    part += cm[m0] * u
-                    e = _binomial_pmf(lg, hi_s - m0 - 1, r0 - 1, q, q1) if m1 > m0 else 0.0
-                    for m in range(m0, m1):  # U(m + 1) = U(m) + (1 - q) b(hi-m-1; n-m-1)
-                        u += q1 * e
-                        part += cm[m + 1] * u
-                        if m + 1 < m1:
-                            e *= (hi_s - m - 1) * inv[nn - m - 1] / q
-                            if e < _RESEED:  # (near) underflow: restart the recurrence
-                                e = _binomial_pmf(lg, hi_s - m - 2, nn - m - 2, q, q1)
-            if lo_s >= m0:  # L(m) = P(Bin(n - m, q) <= lo - m) for m <= lo
-                mt = min(lo_s, m1)
-                if lo_s >= nn or q1 <= 0.0 or q <= 0.0:
-                    for m in range(m0, mt + 1):
-                        if lo_s >= nn or q <= 0.0:
-                            part += cm[m]  # all of it lands at or below lo
-                else:
-                    r = nn - mt
-                    lsum = _binomial_sum(lg, r, q, q1, 0, lo_s - mt)
-                    part += cm[mt] * lsum
-                    # b(lo - m; n - m - 1) at m = mt - 1
-                    d = _binomial_pmf(lg, lo_s - mt + 1, r, q, q1) if mt > m0 else 0.0
-                    for m in range(mt - 1, m0 - 1, -1):  # L(m) = L(m + 1) + (1 - q) d_m
-                        lsum += q1 * d
-                        part += cm[m] * lsum
-                        d *= (nn - m) * q * inv[lo_s - m + 1]
-                        if d < _RESEED and m > m0:
-                            d = _binomial_pmf(lg, lo_s - m + 1, nn - m + 1, q, q1)
-            absorbed += part
-            t0, t1 = max(lo_s + 1, m0), min(hi_s - 1, nn)
-            if t0 <= t1:  # the mass staying inside moves on: g = f * Pois(n p_k)
-                _poisson_range(kern, lg, inv, scale * pmf[i, s], max(t0 - m1, 0), t1 - m0)
-                _convolve(f, kern, g, m0, m1, t0, t1)
+                    q, q1 = 0.0, 1.0
+                _poisson_range(prow, lg, inv, scale * tail[s], nn - m1, nn - m0)
+                for m in range(m0, m1 + 1):
+                    cm[m] = f[m] * prow[nn - m] * ipn
+                while m0 < m1 and cm[m0] < eps:  # negligible edge states leave, counted
+                    dropped += cm[m0]
+                    f[m0] = 0.0
+                    m0 += 1
+                while m1 > m0 and cm[m1] < eps:
+                    dropped += cm[m1]
+                    f[m1] = 0.0
+                    m1 -= 1
+                part = 0.0
+                if hi_s <= nn:  # U(m) = P(Bin(n - m, q) >= hi - m), 1 <= hi - m <= n - m
+                    if q1 <= 0.0 or q <= 0.0:
+                        for m in range(m0, m1 + 1):
+                            part += cm[m] if q1 <= 0.0 else 0.0
+                    else:
+                        r0 = nn - m0
+                        u = _binomial_sum(lg, r0, q, q1, hi_s - m0, r0)
+                        part += cm[m0] * u
+                        e = _binomial_pmf(lg, hi_s - m0 - 1, r0 - 1, q, q1) if m1 > m0 else 0.0
+                        for m in range(m0, m1):  # U(m + 1) = U(m) + (1 - q) b(hi-m-1; n-m-1)
+                            u += q1 * e
+                            part += cm[m + 1] * u
+                            if m + 1 < m1:
+                                e *= (hi_s - m - 1) * inv[nn - m - 1] / q
+                                if e < _RESEED:  # (near) underflow: restart the recurrence
+                                    e = _binomial_pmf(lg, hi_s - m - 2, nn - m - 2, q, q1)
+                if lo_s >= m0:  # L(m) = P(Bin(n - m, q) <= lo - m) for m <= lo
+                    mt = min(lo_s, m1)
+                    if lo_s >= nn or q1 <= 0.0 or q <= 0.0:
+                        for m in range(m0, mt + 1):
+                            if lo_s >= nn or q <= 0.0:
+                                part += cm[m]  # all of it lands at or below lo
+                    else:
+                        r = nn - mt
+                        lsum = _binomial_sum(lg, r, q, q1, 0, lo_s - mt)
+                        part += cm[mt] * lsum
+                        # b(lo - m; n - m - 1) at m = mt - 1
+                        d = _binomial_pmf(lg, lo_s - mt + 1, r, q, q1) if mt > m0 else 0.0
+                        for m in range(mt - 1, m0 - 1, -1):  # L(m) = L(m + 1) + (1 - q) d_m
+                            lsum += q1 * d
+                            part += cm[m] * lsum
+                            d *= (nn - m) * q * inv[lo_s - m + 1]
+                            if d < _RESEED and m > m0:
+                                d = _binomial_pmf(lg, lo_s - m + 1, nn - m + 1, q, q1)
+                absorbed += part
+                t0, t1 = max(lo_s + 1, m0), min(hi_s - 1, nn)
+                if t0 <= t1:  # the mass staying inside moves on: g = f * Pois(n p_k)
+                    _poisson_range(kern, lg, inv, scale * pmf[i, s], max(t0 - m1, 0), t1 - m0)
+                    _convolve(f, kern, g, m0, m1, t0, t1)
+                for m in range(m0, m1 + 1):
+                    f[m] = 0.0
+                if t0 > t1:
+                    m0, m1 = 1, 0
+                    break
+                for j in range(t0, t1 + 1):
+                    f[j] = g[j]
+                m0, m1 = t0, t1
             for m in range(m0, m1 + 1):
                 f[m] = 0.0
-            if t0 > t1:
-                m0, m1 = 1, 0
+            if dropped <= _PRUNE_REL * absorbed:
                 break
-            for j in range(t0, t1 + 1):
-                f[j] = g[j]
-            m0, m1 = t0, t1
-        for m in range(m0, m1 + 1):
-            f[m] = 0.0
         out[i] = absorbed
     return out
 
