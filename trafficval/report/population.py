@@ -302,7 +302,15 @@ def _section(
         f"{100 * dyn.changed_after_confident:.1f}% after the posterior had once put >= "
         f"{dyn.confident:g} on one type. The first number also counts the first few "
         "steps of drivers of one fixed type, which decide little; the second is what "
-        "would speak of drivers changing level on the way."
+        "would speak of drivers changing level on the way"
+        + (
+            ". Here every driver keeps one level for its whole track (synthetic data): these "
+            "shares are the statistic's rate without any switching, the baseline to read a "
+            "real-data value against (imperfect models and noise make it non-zero)."
+            if has_truth
+            else "; it is not zero even without switching (imperfect models, noise): read it "
+            "against the same share in a synthetic run (trafficval run --demo)."
+        )
     )
     true = _true_shares(mix, table) if has_truth else None
     tables = [
