@@ -585,7 +585,7 @@ def _chain_exit(
                         for m in range(m0, m1 + 1):
                             part += cm[m] if q1 <= 0.0 else 0.0
                     else:
-                        r0 = nn - m0
+                        r0, iq = nn - m0, 1.0 / q
                         u = _binomial_sum(lg, r0, q, q1, hi_s - m0, r0)
                         part += cm[m0] * u
                         e = _binomial_pmf(lg, hi_s - m0 - 1, r0 - 1, q, q1) if m1 > m0 else 0.0
@@ -593,7 +593,7 @@ def _chain_exit(
                             u += q1 * e
                             part += cm[m + 1] * u
                             if m + 1 < m1:
-                                e *= (hi_s - m - 1) * inv[nn - m - 1] / q
+                                e *= (hi_s - m - 1) * inv[nn - m - 1] * iq
                                 if e < _RESEED:  # (near) underflow: restart the recurrence
                                     e = _binomial_pmf(lg, hi_s - m - 2, nn - m - 2, q, q1)
                 if lo_s >= m0:  # L(m) = P(Bin(n - m, q) <= lo - m) for m <= lo
