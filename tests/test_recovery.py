@@ -151,3 +151,32 @@ def test_the_report_shows_the_recovery(run) -> None:
     assert (out / "report" / "recovery_confusion.csv").is_file()
     assert (out / "report" / "recovery_bayes.csv").is_file()
     assert any(p.name == "recovery_confusion_n3.png" for p in files.figures)
+
+
+def test_the_population_mixture_of_an_unequal_mixture_is_recovered(
+    tmp_path_factory: pytest.TempPathFactory, policies: Path
+) -> None:
+    """Issue 15's target: drivers 15/45/25/15% of levels 0-3 (synth weights), windowed
+    and noised, ingested as real data: every level's estimated share within 0.08 of its
+    share among the recorded drivers, and the 95% intervals cover it for >= 3 of 4."""
+    from trafficval.population import population_mixture, type_likelihood
+
+    out = tmp_path_factory.mktemp("unequal")
+    weights = [0.15, 0.45, 0.25, 0.15]
+    pols = load_level_policies(policies, [0, 1, 2, 3], CONFIG)
+    syn = synthesize(out, pols, CONFIG, minutes=5.0, envs=2, seed=21, weights=weights)
+    steps, _, _ = build_steps([syn.trajectories], CONFIG, use_cache=False)
+    models = observable_models(pols, CONFIG, seed=22).models
+    lik = type_likelihood(steps, models, floor=CONFIG.validate.floor)
+    mix = population_mixture(lik.loglik, types=lik.types, n_boot=1000, seed=3)
+    truth = read_truth(out / "truth.csv").set_index("vehicle_id")["true_level"]
+    level = truth.reindex(lik.drivers["vehicle_id"]).to_numpy()
+    true = np.bincount(level, minlength=4)[:4] / level.size
+    assert abs(true - weights).max() < 0.1  # the recorded drivers follow the weights
+    share = mix.share[:4]
+    print(f"drivers {mix.n_drivers}; true {np.round(true, 3)}; estimate {np.round(mix.share, 3)}; "
+          f"intervals {np.round(mix.ci_low, 3)} - {np.round(mix.ci_high, 3)}")  # fmt: skip
+    assert mix.types[:4] == ("level-0", "level-1", "level-2", "level-3")
+    assert np.abs(share - true).max() <= 0.08
+    covered = (mix.ci_low[:4] <= true) & (true <= mix.ci_high[:4])
+    assert covered.sum() >= 3
