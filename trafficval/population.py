@@ -620,7 +620,8 @@ def population_mixture(
     vector of counts of each driver in the resample (multinomial), and all replicates
     are fitted together by weighted EM (:func:`fit_mixture` with a ``(B, n_drivers)``
     weight matrix, ``chunk`` replicates per batch), each started near the full fit.
-    The interval of a share is the percentile interval of its replicates. Drivers,
+    The interval of a share is the percentile interval of its replicates, widened to
+    the estimate where that lies outside it (a share at the edge of the simplex). Drivers,
     not steps, are resampled: a driver's steps are dependent (a driver repeats its
     action in a state far more often than chance), its type is one draw.
 
