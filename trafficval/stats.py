@@ -132,8 +132,8 @@ def discrete_ks(
     cost per test is about ``K (2 d n)^2`` (two-sided) or ``K n^2`` (one-sided) multiply-
     adds, with memory bounded by chunking, so ``n = 10,000`` takes a fraction of a
     second.  Rows with ``n <= 1000`` run the same recursion compiled, one row at a time
-    and without padding (``_chain_exit``; 2.4x the vectorised rate for the exact value and
-    4x for Conover's on the validation-like workload of ``benchmarks/stats_rate.py``).
+    and without padding (``_chain_exit``; about 3.5x the vectorised rate for the exact value
+    and 5x for Conover's on the validation-like workload of ``benchmarks/stats_rate.py``).
     p-values below about 1e-300 underflow to 0.
 
     The statistic uses the pmf as given, the null distribution its normalised version.
