@@ -615,6 +615,8 @@ def _chain_exit(
                             if d < _RESEED and m > m0:
                                 d = _binomial_pmf(lg, lo_s - m + 1, nn - m + 1, q, q1)
                 absorbed += part
+                if s == k_all - 2:  # the last interior point: what stays is not needed
+                    break
                 t0, t1 = max(lo_s + 1, m0), min(hi_s - 1, nn)
                 if t0 <= t1:  # the mass staying inside moves on: g = f * Pois(n p_k)
                     _poisson_range(kern, lg, inv, scale * pmf[i, s], max(t0 - m1, 0), t1 - m0)
