@@ -121,3 +121,17 @@ def test_monte_carlo_is_reproducible_from_the_generator() -> None:
     assert (np.abs(a.pvalue - exact.pvalue) < 4 * a.standard_error + 1e-12).all()
     with pytest.raises(TypeError, match="Generator"):
         multinomial_test(x, p, rng=np.random.RandomState(1), **kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.slow
+def test_exact_values_up_to_n_100_agree_with_monte_carlo() -> None:  # 5 s
+    rng = np.random.default_rng(3)
+    p = np.maximum(rng.dirichlet(np.ones(7), size=6), 0.01)
+    p /= p.sum(axis=1, keepdims=True)
+    x = rng.multinomial([60, 80, 100, 100, 40, 90], 0.8 * p + 0.2 / 7)
+    for statistic in ("prob", "llr", "chisq"):
+        exact = multinomial_test(x, p, statistic=statistic)  # the default: exact to n = 100
+        mc = multinomial_test(x, p, statistic=statistic, max_outcomes=1, n_resamples=200_000,
+                              rng=np.random.default_rng(1))  # fmt: skip
+        assert exact.method == "exact" and mc.method == "monte-carlo"
+        assert (np.abs(mc.pvalue - exact.pvalue) < 4 * mc.standard_error).all()
