@@ -396,8 +396,14 @@ def _tail_prob(
     res = np.empty(rows.size)
     small = n <= _CHAIN_MAX_N
     if small.any():
+        # A lower boundary alone runs as the upper one of the reversed categories: the
+        # chain skips its last step, which is then the widest band, not the narrowest.
         i = np.flatnonzero(small)
-        res[i] = _chain_exit(n[i], np.ascontiguousarray(pmf[i]), lo[i], hi[i])
+        rev = (lower[i] & ~upper[i])[:, None]
+        pm = np.ascontiguousarray(np.where(rev, pmf[i, ::-1], pmf[i]))
+        lo_i = np.where(rev, -1, lo[i])
+        hi_i = np.where(rev, nc[i] - lo[i, ::-1], hi[i])
+        res[i] = _chain_exit(n[i], pm, lo_i, hi_i)
     one = (upper != lower) & ~small
     if one.any():
         # A lower boundary is the upper one of the reversed categories (m -> n - m).
