@@ -432,9 +432,10 @@ _CHAIN_MAX_N = 1000
 
 
 @nb.njit(cache=True, nogil=True)
-def _binomial_pmf(lg: NDArray[np.float64], x: int, r: int, q: float, q1: float) -> float:
-    """``P(Binomial(r, q) = x)`` for ``0 <= x <= r`` and ``0 < q < 1``."""
-    return math.exp(lg[r] - lg[x] - lg[r - x] + x * math.log(q) + (r - x) * math.log(q1))
+def _binomial_pmf(lg: NDArray[np.float64], x: int, r: int, lq: float, lq1: float) -> float:
+    """``P(Binomial(r, q) = x)`` for ``0 <= x <= r``, given ``log q`` and ``log(1 - q)``
+    (``0 < q < 1``)."""
+    return math.exp(lg[r] - lg[x] - lg[r - x] + x * lq + (r - x) * lq1)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -467,24 +468,34 @@ def _poisson_range(
 
 
 @nb.njit(cache=True, nogil=True)
-def _binomial_sum(lg: NDArray[np.float64], r: int, q: float, q1: float, x0: int, x1: int) -> float:
+def _binomial_sum(
+    lg: NDArray[np.float64],
+    inv: NDArray[np.float64],
+    r: int,
+    q: float,
+    q1: float,
+    lq: float,
+    lq1: float,
+    x0: int,
+    x1: int,
+) -> float:
     """``P(x0 <= Binomial(r, q) <= x1)`` for ``0 < q < 1``: terms from the point of the
     range nearest the mode outward, each direction stopped once the log-concave rest is
     provably below 1e-17 of the sum (its terms fall at least geometrically)."""
     c = min(max(int((r + 1) * q), x0), x1)
-    t = _binomial_pmf(lg, c, r, q, q1)
+    t = _binomial_pmf(lg, c, r, lq, lq1)
     acc = t
-    ratio = q / q1
+    ratio, iratio = q / q1, q1 / q
     tc = t
     for x in range(c, x1):  # up: b(x + 1) / b(x) = (r - x) / (x + 1) q / q1, falling
-        rho = (r - x) / (x + 1.0) * ratio
+        rho = (r - x) * inv[x + 1] * ratio
         t *= rho
         acc += t
         if rho < 1.0 and t * rho < 1e-17 * acc * (1.0 - rho):
             break
     t = tc
     for x in range(c, x0, -1):  # down: b(x - 1) / b(x) = x / (r - x + 1) q1 / q, falling
-        rho = x / ((r - x + 1.0) * ratio)
+        rho = x * inv[r - x + 1] * iratio
         t *= rho
         acc += t
         if rho < 1.0 and t * rho < 1e-17 * acc * (1.0 - rho):
@@ -574,6 +585,8 @@ def _chain_exit(
                     q, q1 = pmf[i, s] / tail[s], tail[s + 1] / tail[s]
                 else:
                     q, q1 = 0.0, 1.0
+                lq = math.log(q) if q > 0.0 else -np.inf
+                lq1 = math.log(q1) if q1 > 0.0 else -np.inf
                 _poisson_range(prow, lg, inv, scale * tail[s], nn - m1, nn - m0)
                 for m in range(m0, m1 + 1):
                     cm[m] = f[m] * prow[nn - m] * ipn
@@ -592,16 +605,16 @@ def _chain_exit(
                             part += cm[m] if q1 <= 0.0 else 0.0
                     else:
                         r0, iq = nn - m0, 1.0 / q
-                        u = _binomial_sum(lg, r0, q, q1, hi_s - m0, r0)
+                        u = _binomial_sum(lg, inv, r0, q, q1, lq, lq1, hi_s - m0, r0)
                         part += cm[m0] * u
-                        e = _binomial_pmf(lg, hi_s - m0 - 1, r0 - 1, q, q1) if m1 > m0 else 0.0
+                        e = _binomial_pmf(lg, hi_s - m0 - 1, r0 - 1, lq, lq1) if m1 > m0 else 0.0
                         for m in range(m0, m1):  # U(m + 1) = U(m) + (1 - q) b(hi-m-1; n-m-1)
                             u += q1 * e
                             part += cm[m + 1] * u
                             if m + 1 < m1:
                                 e *= (hi_s - m - 1) * inv[nn - m - 1] * iq
                                 if e < _RESEED:  # (near) underflow: restart the recurrence
-                                    e = _binomial_pmf(lg, hi_s - m - 2, nn - m - 2, q, q1)
+                                    e = _binomial_pmf(lg, hi_s - m - 2, nn - m - 2, lq, lq1)
                 if lo_s >= m0:  # L(m) = P(Bin(n - m, q) <= lo - m) for m <= lo
                     mt = min(lo_s, m1)
                     if lo_s >= nn or q1 <= 0.0 or q <= 0.0:
@@ -610,16 +623,16 @@ def _chain_exit(
                                 part += cm[m]  # all of it lands at or below lo
                     else:
                         r = nn - mt
-                        lsum = _binomial_sum(lg, r, q, q1, 0, lo_s - mt)
+                        lsum = _binomial_sum(lg, inv, r, q, q1, lq, lq1, 0, lo_s - mt)
                         part += cm[mt] * lsum
                         # b(lo - m; n - m - 1) at m = mt - 1
-                        d = _binomial_pmf(lg, lo_s - mt + 1, r, q, q1) if mt > m0 else 0.0
+                        d = _binomial_pmf(lg, lo_s - mt + 1, r, lq, lq1) if mt > m0 else 0.0
                         for m in range(mt - 1, m0 - 1, -1):  # L(m) = L(m + 1) + (1 - q) d_m
                             lsum += q1 * d
                             part += cm[m] * lsum
                             d *= (nn - m) * q * inv[lo_s - m + 1]
                             if d < _RESEED and m > m0:
-                                d = _binomial_pmf(lg, lo_s - m + 1, nn - m + 1, q, q1)
+                                d = _binomial_pmf(lg, lo_s - m + 1, nn - m + 1, lq, lq1)
                 absorbed += part
                 if s == k_all - 2:  # the last interior point: what stays is not needed
                     break
