@@ -23,12 +23,7 @@ def test_help_ends_with_examples(command: str, capsys: pytest.CaptureFixture[str
     assert any(line.startswith(f"  trafficval {command}") for line in examples)
 
 
-WRAPPED = [
-    pytest.param(c, marks=pytest.mark.xfail(strict=True, reason="cli/synth.py builds its parser "
-                 "with argparse.RawDescriptionHelpFormatter, not cli.common.HelpFormatter"))
-    if c == "synth" else c
-    for c in sorted(COMMANDS)
-]  # fmt: skip
+WRAPPED = sorted(COMMANDS)
 
 
 @pytest.mark.parametrize("command", WRAPPED)

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 
 from trafficval.cli.common import (
     EXIT_OK,
+    HelpFormatter,
     add_config_arguments,
     minutes_arg,
     print_summary,
@@ -55,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
         "  trafficval synth --out ring --window 0           # the whole ring, one id per "
         "driver, noise-free (synthetic-us101.txt)\n"
         "  trafficval synth --out mix --weights 15 45 25 15 # 15/45/25/15% of levels 0-3",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument(
