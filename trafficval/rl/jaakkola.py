@@ -149,6 +149,12 @@ def _readonly(x: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
     return v
 
 
+def uniform_start(legal: ArrayLike) -> NDArray[np.float64]:
+    """The method's initial policy: uniform over each state's legal actions, (S, A)."""
+    mask = np.asarray(legal, dtype=bool)
+    return mask / mask.sum(axis=1, keepdims=True)
+
+
 class JaakkolaLearner:
     r"""Jaakkola–Singh–Jordan learner: B traces feeding one shared table, updated lazily.
 
@@ -252,7 +258,7 @@ class JaakkolaLearner:
         # π starts uniform over the legal actions and never gives an illegal one mass
         self._pi = _table((S, A))
         if initial is None:
-            np.divide(self._legal, self._legal.sum(axis=1, keepdims=True), out=self._pi)
+            self._pi[...] = uniform_start(self._legal)
         else:
             init = np.asarray(initial, dtype=np.float64)
             if init.shape != (S, A) or not np.isfinite(init).all() or (init < 0).any():

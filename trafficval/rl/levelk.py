@@ -126,7 +126,7 @@ from trafficval.rl.diagnostics import (
     write_diagnostics,
 )
 from trafficval.rl.episode import EpisodeCounts, run_episode
-from trafficval.rl.jaakkola import JaakkolaLearner
+from trafficval.rl.jaakkola import JaakkolaLearner, uniform_start
 from trafficval.sim.core import BatchedSim
 from trafficval.sim.drivers import Driver, PolicyDriver, assign, mixture_assignment
 from trafficval.sim.level0 import Level0Driver, level0_policy, level0_probs
@@ -232,8 +232,7 @@ def initial_policy(config: Config, legal: npt.NDArray[np.bool_]) -> npt.NDArray[
     w = float(config.learner.prior_level0)
     if w == 0.0:
         return None
-    uniform = legal / legal.sum(axis=1, keepdims=True)
-    return (1.0 - w) * uniform + w * level0_probs(config.spaces)
+    return (1.0 - w) * uniform_start(legal) + w * level0_probs(config.spaces)
 
 
 def level_seed(seed: int, level: int) -> np.random.SeedSequence:
