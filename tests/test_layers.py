@@ -55,6 +55,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "trafficval.rl",
     ),
     ("trafficval.validate", "trafficval.observable", "trafficval.synth", "trafficval.population",
+     "trafficval.uncertainty", "trafficval.predictive",
      "trafficval.recovery", "trafficval.calibration.score"),
     ("trafficval.highway",),
     (

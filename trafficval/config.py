@@ -28,6 +28,7 @@ else:  # pragma: no cover
 FEET_TO_M = 0.3048  # exact, by definition of the international foot
 FRAME_S = 0.1  # NGSIM frame period (10 Hz)
 DPI_RANGE = (20, 1200)  # report.dpi bounds (dots per inch)
+FIGURE_FORMATS = ("png", "svg", "pdf")  # report.formats
 
 
 NOISE_MODELS = ("ngsim", "none")  # synth.noise
@@ -406,6 +407,45 @@ class PopulationConfig:
 
 
 @dataclass(frozen=True)
+class UncertaintyConfig:
+    """Intervals on the headline numbers (:mod:`trafficval.uncertainty`) and the held-out
+    predictive log-likelihood (:mod:`trafficval.predictive`).
+
+    ``n_boot`` driver-level (block) bootstrap replicates give percentile intervals of
+    ``ci``; ``seed`` seeds the resampling and the split of the drivers into ``folds``
+    held-out folds. The empirical state-conditional model of the other drivers is
+    smoothed toward their marginal action distribution with a strength chosen from
+    ``smoothing_grid`` (pseudo-steps) by ``inner_folds``-fold cross-validation over the
+    training drivers. ``seed_stride`` separates the training seeds of ``run --seeds N``:
+    seed, seed + stride, seed + 2 stride, ...
+    """
+
+    n_boot: int = 1000
+    ci: float = 0.95
+    seed: int = 2019
+    folds: int = 5
+    inner_folds: int = 3
+    smoothing_grid: tuple[float, ...] = (0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
+    seed_stride: int = 1000
+
+    def __post_init__(self) -> None:
+        _positive(self, "uncertainty", "n_boot", "seed_stride")
+        _nonnegative(self, "uncertainty", "seed")
+        if not 0.0 < self.ci < 1.0:
+            raise ConfigError(f"uncertainty.ci must be in (0, 1), got {self.ci}")
+        if self.folds < 2 or self.inner_folds < 2:
+            raise ConfigError(
+                f"uncertainty.folds and inner_folds must be >= 2, got {self.folds}, "
+                f"{self.inner_folds}"
+            )
+        if not self.smoothing_grid or not all(a > 0 for a in self.smoothing_grid):
+            raise ConfigError(
+                f"uncertainty.smoothing_grid must be positive numbers, got "
+                f"{list(self.smoothing_grid)}"
+            )
+
+
+@dataclass(frozen=True)
 class SynthConfig:
     """Synthetic traffic shaped like NGSIM, and the observable models made from it.
 
@@ -511,8 +551,26 @@ class ReportConfig:
 
     dpi: int = 110
     title: str = "trafficval validation report"
+    formats: tuple[str, ...] = ("png",)
+    width_in: float = 3.5
+    font_pt: float = 7.0
 
     def __post_init__(self) -> None:
+        if isinstance(self.formats, str) or not self.formats:
+            raise ConfigError(
+                f"report.formats must be a non-empty list of {list(FIGURE_FORMATS)}, "
+                f"got {self.formats!r}"
+            )
+        bad = [f for f in self.formats if f not in FIGURE_FORMATS]
+        if bad or len(set(self.formats)) != len(self.formats):
+            raise ConfigError(
+                f"report.formats: each of {list(FIGURE_FORMATS)} at most once, got "
+                f"{list(self.formats)!r}"
+            )
+        if not (math.isfinite(self.width_in) and 1.0 <= self.width_in <= 20.0):
+            raise ConfigError(f"report.width_in must be in 1..20 (inches), got {self.width_in}")
+        if not (math.isfinite(self.font_pt) and 4.0 <= self.font_pt <= 30.0):
+            raise ConfigError(f"report.font_pt must be in 4..30 (points), got {self.font_pt}")
         # 1,200 dpi is beyond any journal's print requirement (300-600 dpi); more only
         # makes figures of gigabytes (a 3.5 x 2.5 in figure at 100,000 dpi is 3.5e10 pixels)
         if not DPI_RANGE[0] <= self.dpi <= DPI_RANGE[1]:
@@ -533,6 +591,7 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     validate: ValidateConfig = field(default_factory=ValidateConfig)
     population: PopulationConfig = field(default_factory=PopulationConfig)
+    uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
     synth: SynthConfig = field(default_factory=SynthConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
     calibrate: CalibrateConfig = field(default_factory=CalibrateConfig)
