@@ -11,8 +11,11 @@
 The report is a list of sections. A section builder is a function
 ``ReportContext -> list[Section]`` (empty when it has nothing to show; the data model
 is :mod:`trafficval.report.model`); the page is the concatenation of what the builders
-of :func:`default_sections` return, in that order: the overview, headline tables and
-per-n_limit results, the decisions that change between the KS test and an
+of :func:`default_sections` return, in that order: the headline box (each level and
+uniform on the common set with driver-bootstrap intervals, the best level, the caveat;
+:mod:`trafficval.report.verdict`), the overview, the headline tables, the prediction of
+held-out drivers (``predictive.csv``), the spread over training seeds (``run --seeds N``:
+``seeds.csv``), the per-n_limit results, the decisions that change between the KS test and an
 order-invariant one, and the data of :mod:`trafficval.report.sections`, the training
 diagnostics (reward and entropy curves the trainer saved beside the policies the
 results were made from, :mod:`trafficval.report.training`), the recovery of known
@@ -50,6 +53,7 @@ from trafficval.report.model import (
 from trafficval.report.population import population_section
 from trafficval.report.recovery import recovery_section
 from trafficval.report.training import training_diagnostics
+from trafficval.report.verdict import headline_box, predictive_section, seeds_section
 from trafficval.validate import (
     Validation,
     ValidationError,
@@ -116,8 +120,11 @@ def _labelled(
 def default_sections() -> list[SectionBuilder]:
     """The report's sections, in page order (see the module docstring)."""
     return [
+        headline_box,
         _sections.overview,
         _sections.headline_tables,
+        predictive_section,
+        seeds_section,
         _sections.per_n_limit,
         _sections.decision_changes_section,
         _sections.data,

@@ -81,16 +81,17 @@ def overview(ctx: ReportContext) -> list[Section]:
             else " only (textbook test)"
         )
         + ".",
-        f"Level-k combined: a state counts as modelled if at least one of {', '.join(levels)} "
-        "is not rejected, among the states compared for at least one level. That gives it "
-        f"{len(levels)} chances against the baseline's one. Two adjustments are reported "
-        f"beside it. {COMBINED_BONFERRONI} tests each level at alpha / {len(levels)} "
+        "The like-for-like comparison, one test per state for each side on the same states, "
+        "is a single level against the uniform baseline on the common set (states compared "
+        "for every model): the headline box leads with it. "
+        f"Level-k combined ('combined (any level)'): a state counts as modelled if at least "
+        f"one of {', '.join(levels)} is not rejected, among the states compared for at least "
+        f"one level. That gives it {len(levels)} chances against the baseline's one, so it "
+        "is shown after the single levels. 'combined (any level at alpha/L, more lenient)' "
+        f"({COMBINED_BONFERRONI} in the CSVs) tests each level at alpha / {len(levels)} "
         "(Bonferroni): a smaller alpha makes rejections rarer, so this percentage is at least "
         "the combined one; it bounds the chance of rejecting a true level anywhere in the "
-        "family, it does not take away the extra chances. The common set (states compared "
-        "for every model) makes all models count the same states. The like-for-like "
-        "comparison, one test per state for each side, is a single level against the uniform "
-        "baseline on the common set.",
+        "family, it does not take away the extra chances, and it is no fair comparison.",
     ]
     if ctx.steps is None:
         paras.append(
@@ -120,20 +121,39 @@ def _side_by_side(df: pd.DataFrame, keys: list[str], cols: dict[str, str]) -> pd
 
 
 def headline_tables(ctx: ReportContext) -> list[Section]:
+    from trafficval.report.verdict import display_name, intervals, uncertainty_settings
+
+    iv = intervals(ctx)
+    u = uncertainty_settings(ctx.meta)
+    ci_name = f"{100 * u.ci:g}% interval"
+    head = ctx.headline.merge(
+        iv[["n_limit", "set", "model", "ci_low", "ci_high", "diff_uniform_pp", "diff_low",
+            "diff_high"]].astype({"model": str, "set": str}),
+        how="left",
+        on=["n_limit", "set", "model"],
+    ) if not iv.empty else ctx.headline.assign(ci_low=np.nan, ci_high=np.nan)  # fmt: skip
+    head["model"] = pd.Categorical(head["model"].astype(str),
+                                   categories=ctx.headline["model"].cat.categories)  # fmt: skip
+    head["set"] = pd.Categorical(head["set"].astype(str), categories=["all", "common"])
+    head["interval"] = [
+        "-" if not (np.isfinite(a) and np.isfinite(b)) else f"[{a:.1f}, {b:.1f}]"
+        for a, b in zip(head["ci_low"], head["ci_high"], strict=True)
+    ]
     cols = {
         "drivers": "drivers",
         "compared_states": "states",
         "pooled_pct": "pooled %",
+        "interval": ci_name,
         "mean_pct": "mean %",
         "median_pct": "median %",
     }
     per = []
     for lim in ctx.n_limits:
-        sub = _side_by_side(ctx.headline[ctx.headline["n_limit"] == lim], ["model"], cols)
+        sub = _side_by_side(head[head["n_limit"] == lim], ["model"], cols)
+        sub["model"] = sub["model"].astype(str).map(display_name)
         per.append(TableItem(f"headline_n{lim}", f"n_limit = {lim}", sub, csv=False))
-    comp = ctx.comparisons.assign(
-        better=100 * ctx.comparisons["better"], worse=100 * ctx.comparisons["worse"]
-    )
+    fair = ctx.comparisons[ctx.comparisons["model"].astype(str) != COMBINED_BONFERRONI]
+    comp = fair.assign(better=100 * fair["better"], worse=100 * fair["worse"])
     comp_t = _side_by_side(
         comp,
         ["n_limit", "model"],
@@ -144,24 +164,31 @@ def headline_tables(ctx: ReportContext) -> list[Section]:
             "worse": "worse (% drivers)",
         },
     )
+    comp_t["model"] = comp_t["model"].astype(str).map(display_name)
     paras = [
         "Per n_limit and model: drivers with at least one compared state, compared states, "
-        "the pooled percentage modelled (all states together) and the mean and median of "
-        "the drivers' percentages. 'all': each model's own compared states; 'common': only "
-        "states compared for every model. All rows, with modelled-state counts, are in "
-        "headline.csv; the per-driver numbers in summary.csv.",
+        f"the pooled percentage modelled (all states together) with its {ci_name} (the "
+        f"drivers resampled {u.n_boot:,} times: a driver's states are dependent), and the "
+        "mean and median of the drivers' percentages. 'common': only states compared for "
+        "every model, where one level against uniform is the like-for-like comparison; "
+        "'all': each model's own compared states. 'combined (any level)' has one chance per "
+        "level against uniform's one, and 'combined (any level at alpha/L, more lenient)' is "
+        "more lenient still. All rows, with modelled-state counts, the intervals and each "
+        "model's paired difference from uniform, are in headline.csv; the per-driver "
+        "numbers in summary.csv.",
         "Model - uniform: per-driver differences of the percentages in percentage points "
         "(pp), over drivers compared with both, and the shares of drivers for which the "
-        f"model is better or worse (comparisons.csv). {COMBINED} on 'all' is the paper's "
-        "comparison; a single level on 'common' is the like-for-like one.",
+        "model is better or worse (comparisons.csv). A single level on 'common' is the "
+        "like-for-like comparison; combined on 'all' is the paper's, with its extra chances.",
     ]
     comp_item = TableItem("comparisons_wide", "Model - uniform, per driver", comp_t, csv=False)
     csv = [
         TableItem(
             "headline",
             "Per n_limit, set (all, common) and model: drivers, compared "
-            "and modelled states, pooled, mean and median % modelled",
-            ctx.headline,
+            "and modelled states, pooled, mean and median % modelled, the pooled %'s "
+            "driver-bootstrap interval and the paired difference from uniform",
+            head.drop(columns=["interval"]),
         ),
         TableItem(
             "comparisons",
@@ -175,7 +202,10 @@ def headline_tables(ctx: ReportContext) -> list[Section]:
             ctx.summary,
         ),
     ]
-    return [Section("headline", "Headline", paras, tables=[*per, comp_item], extra_csv=csv)]
+    return [
+        Section("headline-tables", "Headline tables", paras, tables=[*per, comp_item],
+                extra_csv=csv)
+    ]  # fmt: skip
 
 
 def _wide(ctx: ReportContext, lim: int, set_: str) -> pd.DataFrame:
