@@ -27,6 +27,10 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 PER_LIMIT = ("levels", "uniform", "difference", "histogram")
 DATA_FIGURES = ("front_gap", "acceleration", "actions", "state_components")
 POPULATION_FIGURES = ("population_shares", "population_posteriors", "population_tracks")
+DATA_FIGURES = (*DATA_FIGURES, "speed")
+PICTURES = ("paper_figure", "states_compared", "pvalues", "top_state_actions",
+            *(f"front_classes_n{lim}" for lim in (1, 3, 5)))  # fmt: skip
+N_FIGURES = 3 * len(PER_LIMIT) + len(DATA_FIGURES) + len(POPULATION_FIGURES) + len(PICTURES)
 
 
 def _rows(n_drivers: int = 40, seed: int = 3) -> list[tuple[int, int, int]]:
@@ -113,7 +117,7 @@ def test_report_files(report_dir: Path) -> None:
     for lim in (1, 3, 5):
         for kind in PER_LIMIT:
             assert f"{kind}_n{lim}.png" in names
-    for kind in (*DATA_FIGURES, *POPULATION_FIGURES):
+    for kind in (*DATA_FIGURES, *POPULATION_FIGURES, *PICTURES):
         assert f"{kind}.png" in names
     assert {"population.csv", "population_posteriors.csv"} <= names
     for png in report_dir.glob("*.png"):
@@ -142,7 +146,7 @@ def test_html_is_self_contained(report_dir: Path, results: tuple[Path, Path]) ->
     text = (report_dir / "index.html").read_text()
     page = _Page()
     page.feed(text)
-    assert len(page.imgs) == 3 * len(PER_LIMIT) + len(DATA_FIGURES) + len(POPULATION_FIGURES)
+    assert len(page.imgs) == N_FIGURES
     for src in page.imgs:
         assert src.startswith("data:image/png;base64,")
         data = base64.b64decode(src.split(",", 1)[1], validate=True)
@@ -248,6 +252,175 @@ def test_page_renders_in_headless_chromium(report_dir: Path, tmp_path: Path) -> 
     ).stdout
     page = _Page()
     page.feed(dom)
-    assert len(page.imgs) == 3 * len(PER_LIMIT) + len(DATA_FIGURES) + len(POPULATION_FIGURES)
+    assert len(page.imgs) == N_FIGURES
     assert all(s.startswith("data:image/png;base64,") for s in page.imgs)
     assert "Headline" in dom and "n_limit = 5" in dom
+
+
+# --- the report a researcher puts in a paper (issue 16, section 1) ---------------------
+
+MODELS = ("level-0", "level-1", "level-2", "level-3", "combined", "combined_bonferroni",
+          "uniform")  # fmt: skip
+# Machado, Oliveira & Fernandes (2009), severity 1.0, on linear RGB
+DEUTERANOPIA = np.array([[0.367322, 0.860646, -0.227968], [0.280085, 0.672501, 0.047413],
+                         [-0.011820, 0.042940, 0.968881]])  # fmt: skip
+PROTANOPIA = np.array([[0.152286, 1.052583, -0.204868], [0.114503, 0.786281, 0.099216],
+                       [-0.003882, -0.048116, 1.051998]])  # fmt: skip
+
+
+def _lab(hex_color: str, sim: np.ndarray) -> np.ndarray:
+    """CIELAB (D65) of a colour as a viewer with the simulated vision sees it."""
+    from matplotlib.colors import to_rgb
+
+    c = np.asarray(to_rgb(hex_color))
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    lin = np.clip(sim @ lin, 0.0, 1.0)
+    rgb_to_xyz = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722],
+                           [0.0193, 0.1192, 0.9505]])  # fmt: skip
+    xyz = rgb_to_xyz @ lin / np.array([0.95047, 1.0, 1.08883])
+    f = np.where(xyz > (6 / 29) ** 3, np.cbrt(xyz), xyz / (3 * (6 / 29) ** 2) + 4 / 29)
+    return np.array([116 * f[1] - 16, 500 * (f[0] - f[1]), 200 * (f[1] - f[2])])
+
+
+def test_palette_is_colour_blind_safe_with_distinct_styles() -> None:
+    styles = [fg.model_style(m) for m in MODELS]
+    for attr in ("color", "linestyle", "marker", "hatch"):
+        values = [str(getattr(st, attr)) for st in styles]
+        assert len(set(values)) == len(MODELS), (attr, values)
+    assert all(fg.model_color(m) == fg.model_style(m).color for m in MODELS)
+    for sim in (np.eye(3), DEUTERANOPIA, PROTANOPIA):
+        lab = {m: _lab(fg.model_color(m), sim) for m in MODELS}
+        dist = {(a, b): float(np.linalg.norm(lab[a] - lab[b]))
+                for i, a in enumerate(MODELS) for b in MODELS[i + 1:]}  # fmt: skip
+        # the old palette: level-2/level-3 and combined/level-3 were ~7 apart (deuteranopia)
+        assert min(dist.values()) > 15.0, min(dist, key=dist.__getitem__)
+    # the simulation is the real one: red and green collapse under deuteranopia
+    assert np.linalg.norm(_lab("#d62728", DEUTERANOPIA) - _lab("#2ca02c", DEUTERANOPIA)) < 25
+    assert fg.model_style("level-7") == fg.model_style("level-7")
+
+
+def _wides(results: tuple[Path, Path]) -> list[tuple[int, pd.DataFrame]]:
+    from trafficval.report.sections import _wide
+
+    res, meta = read_results(results[0])
+    ctx = make_context(res, meta)
+    return [(lim, _wide(ctx, lim, "all")) for lim in ctx.n_limits]
+
+
+def test_paper_figure_fits_one_column(results: tuple[Path, Path]) -> None:
+    from matplotlib.text import Text
+
+    panels = _wides(results)
+    models = ["level-1", "level-2", "level-3", "combined", "uniform"]
+    fig = fg.paper_figure(panels, models, width_in=3.5, font_pt=7.0)
+    fig.canvas.draw()
+    assert fig.get_size_inches()[0] == pytest.approx(3.5)
+    axes = fig.axes
+    assert len(axes) == len(panels) == 3
+    assert all(axes[0].get_shared_y_axes().joined(axes[0], ax) for ax in axes[1:])
+    assert [ax.get_title() for ax in axes] == ["n_limit = 1", "n_limit = 3", "n_limit = 5"]
+    texts = [t for t in fig.findobj(Text) if t.get_visible() and t.get_text().strip()]
+    assert len(texts) > 20
+    small = [(t.get_text(), t.get_fontsize()) for t in texts if t.get_fontsize() < 7.0]
+    assert not small, small
+    for ax in axes:  # every model in every panel (level-3 is compared at n_limit 1 and 3)
+        labels = {line.get_label() for line in ax.get_lines()}
+        want = {fg.model_title(m) for m in models} - ({"level-3"} if ax is axes[2] else set())
+        assert want <= labels, (ax.get_title(), labels)
+    legend = fig.legends[0]
+    assert {t.get_text() for t in legend.get_texts()} == {fg.model_title(m) for m in models}
+    big = fg.paper_figure(panels, models, width_in=7.0, font_pt=10.0)
+    big.canvas.draw()
+    assert min(t.get_fontsize() for t in big.findobj(Text) if t.get_text().strip()) >= 10.0
+
+
+def test_every_figure_in_every_format(results: tuple[Path, Path], tmp_path: Path) -> None:
+    import xml.etree.ElementTree as ET
+
+    from trafficval.report.pictures import paper_section
+    from trafficval.report.sections import per_n_limit
+
+    res, meta = read_results(results[0])
+    res = res[res["n_limit"] == 1]  # one n_limit: four figures of it, and the paper's
+    cfg = ReportConfig(formats=("png", "svg", "pdf"))
+    files = build_report(make_context(res, meta, config=cfg), tmp_path / "r",
+                         sections=[paper_section, per_n_limit])  # fmt: skip
+    stems = ["paper_figure", *(f"{k}_n1" for k in PER_LIMIT)]
+    assert sorted(p.name for p in files.figures) == sorted(
+        f"{s}.{ext}" for s in stems for ext in ("png", "svg", "pdf"))
+    for stem in stems:
+        assert (tmp_path / "r" / f"{stem}.png").read_bytes().startswith(PNG_MAGIC)
+        assert (tmp_path / "r" / f"{stem}.pdf").read_bytes().startswith(b"%PDF")
+        root = ET.parse(tmp_path / "r" / f"{stem}.svg").getroot()
+        assert root.tag.endswith("svg")
+    readme = (tmp_path / "r" / "README.txt").read_text()
+    assert "paper_figure.svg" in readme and "paper_figure.pdf" in readme
+    assert "(paper_figure.png)" in files.markdown.read_text()
+    with Image.open(tmp_path / "r" / "paper_figure.png") as im:  # printed: >= 300 dpi
+        assert im.size[0] >= 3.5 * 300 - 2
+    # SVG alone: no PNG file (the page still embeds PNG), the Markdown links the SVG
+    svg = ReportConfig(formats=("svg",))
+    only = build_report(make_context(res, meta, config=svg), tmp_path / "s",
+                        sections=[paper_section])  # fmt: skip
+    assert [p.name for p in only.figures] == ["paper_figure.svg"]
+    assert "(paper_figure.svg)" in only.markdown.read_text()
+    assert "data:image/png;base64," in only.html.read_text()
+
+
+@pytest.mark.parametrize(
+    "bad", [{"formats": ("png", "gif")}, {"formats": ()}, {"formats": ("png", "png")},
+            {"width_in": 0.5}, {"font_pt": 2.0}])  # fmt: skip
+def test_report_settings_are_checked(bad: dict[str, object]) -> None:
+    from trafficval.config import ConfigError
+
+    with pytest.raises(ConfigError, match="report"):
+        ReportConfig(**bad)  # type: ignore[arg-type]
+
+
+def test_difference_plot_is_colour_blind_safe_and_fits_the_data() -> None:
+    from matplotlib.collections import PolyCollection
+    from matplotlib.colors import to_hex
+
+    s = pd.Series([40.0, 25.0, 10.0, 0.0, -5.0])
+    fig = fg.difference([("combined - uniform", s, "black")], "t")
+    ax = fig.axes[0]
+    lo, hi = ax.get_ylim()
+    assert -15 < lo < -5 and 40 < hi < 50  # the data's span, not +-100
+    fills = {to_hex(c.get_facecolor()[0], keep_alpha=False) for c in ax.collections
+             if isinstance(c, PolyCollection)}  # fmt: skip
+    assert fills == {fg.BETTER_COLOR.lower(), fg.WORSE_COLOR.lower()}
+    assert not fills & {"#2ca02c", "#d62728"}  # no red/green
+    only_up = fg.difference([("d", pd.Series([30.0, 20.0]), "black")], "t").axes[0].get_ylim()
+    assert -5 < only_up[0] <= 0 and only_up[1] < 40
+
+
+def test_page_prints_and_folds(report_dir: Path) -> None:
+    text = (report_dir / "index.html").read_text()
+    assert "@media print" in text
+    css = text.split("@media print", 1)[1].split("</style>", 1)[0]
+    assert "break-after: avoid" in css and "break-inside: avoid" in css
+    assert '<details class="method"><summary>' in text  # the method text folds
+    method = text.split('<details class="method">', 1)[1].split("</details>", 1)[0]
+    assert "n_limit" in method
+    page = _Page()
+    page.feed(text)
+    assert page.tags.count("table") == text.count('<div class="scroll"><table>') > 0
+    for stem in ("paper_figure", "pvalues", "top_state_actions", "front_classes_n3"):
+        assert f"{stem}.png" in (report_dir / "summary.md").read_text()
+
+
+def test_most_visited_states_table_has_one_header_row() -> None:
+    from trafficval.report.html import table_html
+    from trafficval.report.training import _top_table
+    from trafficval.rl.diagnostics import TrainingDiagnostics
+
+    top = pd.DataFrame({"rank": [1, 1, 2], "state": [7, 7, 9], "visits": [10, 20, 5],
+                        "entropy": [1.0, 0.5, 1.2],
+                        "state_name": ["front=close/stable lane=middle"] * 3})  # fmt: skip
+    table = _top_table([TrainingDiagnostics(1, pd.DataFrame(), top)])
+    html = table_html(table)
+    head = html.split("<thead>", 1)[1].split("</thead>", 1)[0]
+    assert head.count("<tr>") == 1 and "colspan" not in head
+    names = [c for c in table.columns]
+    assert all(f">{c}<" in head.replace("&#x27;", "'") for c in names), head
+    assert all(": " not in c and "_" not in c for c in names)

@@ -4,7 +4,7 @@
 
 * ``index.html``: self-contained (figures embedded as base64 PNG, inline CSS);
 * ``summary.md``: the same text and tables, figures linked;
-* ``<figure>.png``: every figure;
+* ``<figure>.png`` (and ``.svg``, ``.pdf`` as ``report.formats`` asks): every figure;
 * ``<table>.csv``: the headline table, the fair comparisons, the per-driver summary
   and, with the decision steps, the action and state-component shares.
 
@@ -15,7 +15,8 @@ of :func:`default_sections` return, in that order: the headline box (each level 
 uniform on the common set with driver-bootstrap intervals, the best level, the caveat;
 :mod:`trafficval.report.verdict`), the overview, the headline tables, the prediction of
 held-out drivers (``predictive.csv``), the spread over training seeds (``run --seeds N``:
-``seeds.csv``), the per-n_limit results, the decisions that change between the KS test and an
+``seeds.csv``), the paper's figure, the per-n_limit results and where the models fail
+(:mod:`trafficval.report.pictures`), the decisions that change between the KS test and an
 order-invariant one, and the data of :mod:`trafficval.report.sections`, the training
 diagnostics (reward and entropy curves the trainer saved beside the policies the
 results were made from, :mod:`trafficval.report.training`), the recovery of known
@@ -50,6 +51,7 @@ from trafficval.report.model import (
     TableItem,
     config_rows,
 )
+from trafficval.report.pictures import failures_section, paper_section
 from trafficval.report.population import population_section
 from trafficval.report.recovery import recovery_section
 from trafficval.report.training import training_diagnostics
@@ -125,7 +127,9 @@ def default_sections() -> list[SectionBuilder]:
         _sections.headline_tables,
         predictive_section,
         seeds_section,
+        paper_section,
         _sections.per_n_limit,
+        failures_section,
         _sections.decision_changes_section,
         _sections.data,
         _sections.realism,
@@ -154,10 +158,11 @@ def build_report(
     figures, tables = [], []
     for sec in built:
         for f in sec.figures:
-            path = out / f"{f.name}.png"
-            with atomic_path(path) as tmp:
-                tmp.write_bytes(f.png)
-            figures.append(path)
+            for fmt, data in f.formats(ctx.config.formats).items():
+                path = out / f"{f.name}.{fmt}"
+                with atomic_path(path) as tmp:
+                    tmp.write_bytes(data)
+                figures.append(path)
         for t in [*sec.tables, *sec.extra_csv]:
             if t.csv:
                 path = out / f"{t.name}.csv"
@@ -169,9 +174,11 @@ def build_report(
     )
     html_path, md_path = out / "index.html", out / "summary.md"
     write_text_atomic(html_path, render_html(ctx.config.title, subtitle, built))
-    write_text_atomic(md_path, render_markdown(ctx.config.title, subtitle, built))
+    write_text_atomic(
+        md_path, render_markdown(ctx.config.title, subtitle, built, ctx.config.formats)
+    )
     readme = out / README_NAME
-    write_text_atomic(readme, folder_readme(out, built))
+    write_text_atomic(readme, folder_readme(out, built, ctx.config.formats))
     _replace_manifest(out, [html_path, md_path, readme, *figures, *tables])
     return ReportFiles(out, html_path, md_path, figures, tables)
 
@@ -211,7 +218,9 @@ RUN_FILES: tuple[tuple[str, str], ...] = (
 """What ``trafficval run`` writes beside the report, described when present."""
 
 
-def folder_readme(out: Path, sections: Sequence[Section]) -> str:
+def folder_readme(
+    out: Path, sections: Sequence[Section], formats: Sequence[str] = ("png",)
+) -> str:
     """``README.txt``: every file the report wrote into ``out`` and what it is."""
     import textwrap
 
@@ -224,14 +233,15 @@ def folder_readme(out: Path, sections: Sequence[Section]) -> str:
         ("summary.md", "the same text and tables in Markdown, the figures linked"),
         (README_NAME, "this list"),
     ]
-    figures = [(f"{f.name}.png", first_sentence(f.caption, sec.title)) for sec in sections
-               for f in sec.figures]  # fmt: skip
+    figures = [(f"{f.name}.{fmt}", first_sentence(f.caption, sec.title)) for sec in sections
+               for f in sec.figures for fmt in f.formats(tuple(formats))]  # fmt: skip
     tables = [(f"{t.name}.csv", first_sentence(t.caption, sec.title)) for sec in sections
               for t in [*sec.tables, *sec.extra_csv] if t.csv]  # fmt: skip
     run = [(name, what) for name, what in RUN_FILES if (out / name.rstrip("/")).exists()]
     width = max(len(n) for n, _ in [*entries, *figures, *tables, *run]) + 2
     lines = [f"What the files of this folder are (trafficval {__version__}).", ""]
-    for title, rows in (("", entries), ("Figures (PNG, as in the report):", figures),
+    kinds = ", ".join(f.upper() for f in formats)
+    for title, rows in (("", entries), (f"Figures ({kinds}; the page embeds PNG):", figures),
                         ("Tables (CSV, full precision):", tables),
                         ("Made by trafficval run:", run)):  # fmt: skip
         if not rows:

@@ -2,7 +2,8 @@
 
 Figures are built on :class:`matplotlib.figure.Figure` with the Agg canvas, never
 through ``pyplot``, so drawing needs no display and leaves no global state. Each
-model has one colour everywhere (:func:`model_color`). Per-driver figures never
+model has one colour, line style, marker and hatch everywhere (:func:`model_style`, the
+Okabe-Ito palette: colour-blind safe). Per-driver figures never
 draw one mark per driver: with thousands of drivers that is unreadable, so
 drivers are sorted and drawn as one step line per model (x: the share of drivers,
 y: the percentage), which reads as "x % of drivers have at least y % of their
@@ -18,6 +19,8 @@ from __future__ import annotations
 
 import io
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import matplotlib
 
@@ -38,30 +41,74 @@ from trafficval.spaces import (
     classify_distance,
 )
 
-_FIXED = {
-    "level-0": "#7f7f7f",
-    "level-1": "#1f77b4",
-    "level-2": "#ff7f0e",
-    "level-3": "#2ca02c",
-    "uniform": "#9467bd",
-    "combined": "#d62728",
-    "combined_bonferroni": "#8c564b",
+OKABE_ITO = {
+    "black": "#000000",
+    "orange": "#E69F00",
+    "sky blue": "#56B4E9",
+    "bluish green": "#009E73",
+    "yellow": "#F0E442",
+    "blue": "#0072B2",
+    "vermillion": "#D55E00",
+    "reddish purple": "#CC79A7",
 }
-_EXTRA = ("#17becf", "#bcbd22", "#e377c2", "#393b79", "#637939")
+"""Okabe & Ito's colour-blind-safe palette (Wong 2011, Nature Methods 8: 441)."""
+
+
+@dataclass(frozen=True)
+class Style:
+    """How one model is drawn in every figure: colour, line style, marker and bar hatch."""
+
+    color: str
+    linestyle: str | tuple[int, tuple[int, ...]]
+    marker: str
+    hatch: str
+
+    def line(self) -> dict[str, object]:
+        """Keyword arguments of :meth:`matplotlib.axes.Axes.plot`."""
+        return {"color": self.color, "linestyle": self.linestyle, "marker": self.marker}
+
+
+# The seven models of a report get seven Okabe-Ito colours (yellow, weak on white, only
+# for extra levels): under a deuteranopia or protanopia simulation (Machado et al. 2009)
+# every pair stays >= 17 CIELAB units apart (tests/test_report_figures.py), and line
+# styles, markers and hatches tell them apart without colour at all.
+_STYLES = {
+    "combined": Style(OKABE_ITO["black"], "-", "D", ""),
+    "level-0": Style(OKABE_ITO["sky blue"], (0, (6, 2, 1, 2, 1, 2)), "v", ".."),
+    "level-1": Style(OKABE_ITO["blue"], (0, (6, 2)), "o", "//"),
+    "level-2": Style(OKABE_ITO["orange"], (0, (3, 1, 1, 1)), "s", "\\\\"),
+    "level-3": Style(OKABE_ITO["bluish green"], (0, (1, 1)), "^", "xx"),
+    "uniform": Style(OKABE_ITO["vermillion"], (0, (2, 4)), "X", "--"),
+    "combined_bonferroni": Style(OKABE_ITO["reddish purple"], (0, (8, 2, 2, 2)), "P", "++"),
+}
+_EXTRA = (
+    Style("#999999", (0, (4, 1, 4, 4)), "h", "oo"),
+    Style(OKABE_ITO["yellow"], (0, (1, 2, 4, 2)), "*", "**"),
+)
 CLASS_COLORS = ("#d95f02", "#7570b3", "#1b9e77")  # close/approaching, nominal/stable, far/dist.
+BETTER_COLOR, WORSE_COLOR = OKABE_ITO["blue"], OKABE_ITO["orange"]  # difference fills
 PCT_LABEL = "states successfully modelled (% of compared)"
-MODEL_TITLES = {"combined": "level-k combined", "combined_bonferroni": "combined (Bonferroni)"}
+MODEL_TITLES = {
+    "combined": "combined (any level)",
+    "combined_bonferroni": "combined, Bonferroni (any level at alpha/k)",
+}
 
 
-def model_color(name: str) -> str:
-    """The one colour of a model in every figure."""
-    if name in _FIXED:
-        return _FIXED[name]
+def model_style(name: str) -> Style:
+    """The one style of a model in every figure (the report's only palette)."""
+    if name in _STYLES:
+        return _STYLES[name]
     digits = "".join(ch for ch in name if ch.isdigit())
     return _EXTRA[int(digits or 0) % len(_EXTRA)]
 
 
+def model_color(name: str) -> str:
+    """The one colour of a model in every figure."""
+    return model_style(name).color
+
+
 def model_title(name: str) -> str:
+    """A model's name for people (``combined_bonferroni`` is a column name)."""
     return MODEL_TITLES.get(name, name)
 
 
@@ -78,13 +125,31 @@ def to_png(fig: Figure, dpi: int) -> bytes:
     return buf.getvalue()
 
 
+def render(fig: Figure, formats: Sequence[str], dpi: int) -> dict[str, bytes]:
+    """The figure in each of ``formats`` (``png``, ``svg``, ``pdf``), without the date the
+    SVG and PDF writers would stamp on them, so the same report writes the same bytes."""
+    out: dict[str, bytes] = {}
+    for fmt in formats:
+        if fmt == "png":
+            out[fmt] = to_png(fig, dpi)
+            continue
+        buf = io.BytesIO()
+        meta = {"Date": None} if fmt == "svg" else {"CreationDate": None}
+        with matplotlib.rc_context({"svg.hashsalt": "trafficval"}):
+            fig.savefig(buf, format=fmt, dpi=dpi, metadata=meta)
+        out[fmt] = buf.getvalue()
+    return out
+
+
 def _pct_axis(ax: matplotlib.axes.Axes) -> None:
     ax.set_ylim(-2, 102)
     ax.set_yticks(np.arange(0, 101, 20))
     ax.grid(True, alpha=0.3)
 
 
-def _sorted_stairs(ax: matplotlib.axes.Axes, values: npt.ArrayLike, **kw: object) -> int:
+def _sorted_line(ax: matplotlib.axes.Axes, values: npt.ArrayLike, **kw: object) -> int:
+    """Values sorted in decreasing order as a step line over the share of values (x, %),
+    with a few markers (the model's marker) along it."""
     v = np.sort(np.asarray(values, dtype=np.float64))[::-1]
     if v.size == 0:
         return 0
@@ -92,7 +157,10 @@ def _sorted_stairs(ax: matplotlib.axes.Axes, values: npt.ArrayLike, **kw: object
     # instead of one per driver (per-driver percentages take few distinct values)
     starts = np.concatenate([[0], np.flatnonzero(v[1:] != v[:-1]) + 1])
     edges = 100.0 * np.concatenate([starts, [v.size]]) / v.size
-    ax.stairs(v[starts], edges, baseline=None, **kw)  # type: ignore[arg-type]
+    y = np.concatenate([v[starts], v[-1:]])
+    kw.setdefault("markevery", 0.12)
+    kw.setdefault("markersize", 4.5)
+    ax.plot(edges, y, drawstyle="steps-post", **kw)  # type: ignore[arg-type]
     return int(v.size)
 
 
@@ -106,7 +174,7 @@ def sorted_percentages(
     """Per-driver percentages as sorted step lines, one per model.
 
     ``pct`` has one column per model (NaN where the driver had no compared state).
-    ``reference`` is drawn thin and dashed, for context.
+    ``reference`` is drawn thin, for context.
     """
     fig = new_figure()
     ax = fig.add_subplot()
@@ -116,12 +184,11 @@ def sorted_percentages(
             continue
         vals = pct[m].dropna()
         ref = m == reference
-        n = _sorted_stairs(
+        n = _sorted_line(
             ax,
             vals,
-            color=model_color(m),
+            **model_style(m).line(),
             linewidth=1.2 if ref else 2.0,
-            linestyle="--" if ref else "-",
             label=f"{model_title(m)} ({len(vals):,} drivers, mean {vals.mean():.1f} %)"
             if len(vals)
             else f"{model_title(m)} (no drivers)",
@@ -141,11 +208,71 @@ def sorted_percentages(
     return fig
 
 
+def paper_figure(
+    panels: Sequence[tuple[int, pd.DataFrame]],
+    models: Sequence[str],
+    *,
+    width_in: float,
+    font_pt: float,
+) -> Figure:
+    """The paper's figure: one panel per n_limit (shared y axis), every model in each.
+
+    ``panels`` holds ``(n_limit, pct)`` with ``pct`` as for :func:`sorted_percentages`.
+    Every text is ``font_pt`` (set for the whole figure while it is drawn, so tick labels,
+    legend and labels all are), at ``width_in`` inches wide: at 3.5 in and 7 pt it is
+    readable in one journal column.
+    """
+    n = max(len(panels), 1)
+    shown = [m for m in models if any(m in pct.columns for _, pct in panels)]
+    rows = -(-max(len(shown), 1) // 3)  # legend rows, three entries each
+    height = width_in * 0.62 + (rows + 1) * font_pt / 72 * 1.6
+    rc: dict[str, Any] = {
+          "font.size": font_pt, "axes.titlesize": font_pt, "axes.labelsize": font_pt,
+          "xtick.labelsize": font_pt, "ytick.labelsize": font_pt,
+          "legend.fontsize": font_pt, "figure.titlesize": font_pt,
+          "lines.linewidth": 1.0, "axes.linewidth": 0.6,
+          "xtick.major.width": 0.6, "ytick.major.width": 0.6}  # fmt: skip
+    with matplotlib.rc_context(rc):  # type: ignore[arg-type]
+        fig = new_figure(width_in, height)
+        axes = fig.subplots(1, n, sharey=True, squeeze=False)[0]
+        for ax, (lim, pct) in zip(axes, panels, strict=False):
+            drawn = 0
+            for m in shown:
+                if m in pct.columns:
+                    drawn += _sorted_line(
+                        ax, pct[m].dropna(), **model_style(m).line(), markersize=3.0,
+                        markevery=0.2, label=model_title(m),
+                    )  # fmt: skip
+            if not drawn:
+                _no_data(ax)
+            _pct_axis(ax)
+            ax.set_yticks(np.arange(0, 101, 25))
+            ax.set_xlim(0, 100)
+            ax.set_xticks([0, 50, 100])
+            ax.set_title(f"n_limit = {lim}")
+        if not panels:
+            _no_data(axes[0])
+        axes[0].set_ylabel("states modelled (%)")
+        # on the middle panel, not fig.supxlabel: that would sit under the legend
+        axes[(n - 1) // 2].set_xlabel("drivers, sorted by their percentage (%)")
+        handles, labels = axes[0].get_legend_handles_labels()
+        for ax in axes[1:]:  # a model missing in the first panel still gets its entry
+            for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+                if lab not in labels:
+                    handles.append(h)
+                    labels.append(lab)
+        if handles:
+            fig.legend(handles, labels, loc="outside lower center", ncol=3, frameon=False,
+                       handlelength=3.0, columnspacing=1.0)  # fmt: skip
+    return fig
+
+
 def difference(diffs: Sequence[tuple[str, pd.Series, str]], title: str) -> Figure:
     """Per-driver differences (percentage points), drivers sorted by the difference.
 
-    ``diffs`` holds ``(label, series, colour)``; the first is filled (green above 0,
-    red below), the others are drawn as lines.
+    ``diffs`` holds ``(label, series, colour)``; the first is filled (blue above 0,
+    orange below: colour-blind safe), the others are drawn as dashed lines. The y axis
+    spans the data (and 0), not a symmetric +-100 that would leave half of it empty.
     """
     fig = new_figure()
     ax = fig.add_subplot()
@@ -171,8 +298,10 @@ def difference(diffs: Sequence[tuple[str, pd.Series, str]], title: str) -> Figur
         if i == 0:
             xx = np.repeat(x, 2)[1:-1]
             vv = np.repeat(v, 2)
-            ax.fill_between(xx, 0, vv, where=vv >= 0, color="#2ca02c", alpha=0.35, linewidth=0)
-            ax.fill_between(xx, 0, vv, where=vv <= 0, color="#d62728", alpha=0.35, linewidth=0)
+            ax.fill_between(xx, 0, vv, where=vv >= 0, color=BETTER_COLOR, alpha=0.35,
+                            linewidth=0, hatch="//", label="better than uniform")  # fmt: skip
+            ax.fill_between(xx, 0, vv, where=vv <= 0, color=WORSE_COLOR, alpha=0.35,
+                            linewidth=0, hatch="..", label="worse than uniform")  # fmt: skip
             ax.stairs(v, x, baseline=None, color=color, linewidth=1.5, label=lab)
         else:
             ax.stairs(v, x, baseline=None, color=color, linewidth=1.5, linestyle="--", label=lab)
@@ -180,13 +309,11 @@ def difference(diffs: Sequence[tuple[str, pd.Series, str]], title: str) -> Figur
         _no_data(ax, "no driver compared with both")
     drawn = drawn or bool(diffs)
     ax.set_xlim(0, 100)
-    # symmetric, just wide enough: small differences stay readable
-    big = max(
-        [float(np.nanmax(np.abs(s.to_numpy(np.float64)))) for _, s, _ in diffs if s.notna().any()]
-        + [0.0]
-    )
-    top = min(105.0, max(5.0, 1.15 * big))
-    ax.set_ylim(-top, top)
+    seen = [s.to_numpy(np.float64) for _, s, _ in diffs if s.notna().any()]
+    lo = min([float(np.nanmin(v)) for v in seen] + [0.0])
+    hi = max([float(np.nanmax(v)) for v in seen] + [0.0])
+    pad = max(0.08 * (hi - lo), 2.0)  # a flat 0 still gets a visible band
+    ax.set_ylim(max(lo - pad, -105.0), min(hi + pad, 105.0))
     ax.grid(True, alpha=0.3)
     ax.set_xlabel("drivers, sorted by the difference (% of drivers)")
     ax.set_ylabel("difference (percentage points)")
@@ -209,11 +336,15 @@ def histogram(pct: pd.DataFrame, models: Sequence[str], title: str) -> Figure:
     for i, m in enumerate(shown):  # side-by-side bars: no model hides another
         vals = pct[m].dropna().to_numpy(np.float64)
         counts, _ = np.histogram(vals, bins=edges)
+        st = model_style(m)
         ax.bar(
             edges[:-1] + 0.25 + width * (i + 0.5),
             100.0 * counts / vals.size,
             width=width,
-            color=model_color(m),
+            color=st.color,
+            hatch=st.hatch,
+            edgecolor="white",
+            linewidth=0.3,
             label=f"{model_title(m)} ({vals.size:,} drivers)",
         )
     if not drawn:
@@ -322,7 +453,7 @@ def accelerations(accel: npt.ArrayLike, spaces: SpacesConfig) -> Figure:
         (m, h, "accelerate", 1),
         (h, lim, "hard accel.", 3),
     )
-    colors = ("#d62728", "#ff9896", "#7f7f7f", "#98df8a", "#2ca02c")
+    colors = ("#E66101", "#FDB863", "#bbbbbb", "#B2ABD2", "#5E3C99")  # diverging, CVD safe
     for (lo, hi, name, k), color in zip(classes, colors, strict=True):
         ax.axvspan(lo, hi, color=color, alpha=0.15, linewidth=0)
         _band_label(ax, lo, hi, f"{name.replace(' ', chr(10))}\n{share[k]:.1f} %", 2 * lim)
@@ -413,4 +544,195 @@ def state_components(table: pd.DataFrame) -> Figure:
             frameon=False,
         )
     fig.suptitle("State components: class shares per neighbour slot")
+    return fig
+
+
+def speed_distribution(v_mps: npt.ArrayLike, spaces: SpacesConfig | None = None) -> Figure:
+    """The data's speed per decision step (with the own-speed class boundary when the
+    state space has it)."""
+    v = np.asarray(v_mps, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    fig = new_figure(7.0, 3.6)
+    ax = fig.add_subplot()
+    if v.size:
+        top = max(float(np.percentile(v, 99.5)), 1.0)
+        ax.hist(np.clip(v, 0, top), bins=list(np.linspace(0, top, 61)), color="0.35",
+                histtype="stepfilled", alpha=0.75)  # fmt: skip
+        for q, style in ((50, "-"), (10, ":"), (90, ":")):
+            x = float(np.percentile(v, q))
+            ax.axvline(x, color=OKABE_ITO["blue"], linestyle=style, linewidth=1.2)
+            ax.text(x, 0.97, f" {'median' if q == 50 else f'{q}th'} {x:.1f}",
+                    transform=ax.get_xaxis_transform(), va="top", fontsize="small",
+                    color=OKABE_ITO["blue"])  # fmt: skip
+        if spaces is not None and spaces.own_speed:
+            ax.axvline(spaces.slow_mps, color=OKABE_ITO["vermillion"], linestyle="--")
+        ax.set_xlim(0, top)
+    else:
+        _no_data(ax, "no steps")
+    ax.set_xlabel("speed at the decision step (m/s); beyond the 99.5th percentile in the last bin")
+    ax.set_ylabel("decision steps")
+    ax.set_title(f"Speed of the drivers ({v.size:,} decision steps; 10th, 50th, 90th percentile)")
+    ax.grid(True, alpha=0.3)
+    return fig
+
+
+def pvalue_histograms(
+    pvalues: dict[tuple[str, int], npt.NDArray[np.float64]],
+    models: Sequence[str],
+    n_limits: Sequence[int],
+    alpha: float,
+) -> Figure:
+    """Histograms of the cells' p-values: one panel per model (rows) and n_limit (columns).
+
+    Under a true model the p-values of a continuous test are uniform; the discrete tests'
+    are not (ties), but mass piled below ``alpha`` is the rejections.
+    """
+    rows, cols = max(len(models), 1), max(len(n_limits), 1)
+    fig = new_figure(min(2.4 * cols + 1.0, 9.0), 1.45 * rows + 0.9)
+    axes = fig.subplots(rows, cols, sharex=True, sharey=True, squeeze=False)
+    edges = np.linspace(0.0, 1.0, 21)
+    for i, m in enumerate(models):
+        st = model_style(m)
+        for j, lim in enumerate(n_limits):
+            ax = axes[i, j]
+            p = pvalues.get((m, lim), np.zeros(0))
+            if p.size:
+                counts, _ = np.histogram(np.clip(p, 0, 1), bins=edges)
+                ax.bar(edges[:-1], 100.0 * counts / p.size, width=0.05, align="edge",
+                       color=st.color, hatch=st.hatch, edgecolor="white",
+                       linewidth=0.3)  # fmt: skip
+                low = 100 * np.mean(p < alpha)
+                ax.text(0.97, 0.9, f"{p.size:,} cells\n{low:.0f} % < {alpha:g}",
+                        transform=ax.transAxes, ha="right", va="top",
+                        fontsize="x-small")  # fmt: skip
+            else:
+                _no_data(ax, "not compared")
+            ax.axvline(alpha, color="0.2", linestyle=":", linewidth=1.0)
+            if i == 0:
+                ax.set_title(f"n_limit = {lim}", fontsize="small")
+            if j == 0:
+                ax.set_ylabel(f"{model_title(m)}\n% of cells", fontsize="small")
+            ax.grid(True, alpha=0.3)
+    fig.supxlabel(f"p-value of a driver's state (20 bins; dotted: alpha = {alpha:g})",
+                  fontsize="small")  # fmt: skip
+    fig.suptitle("p-values per model and n_limit")
+    return fig
+
+
+def states_compared(counts: pd.DataFrame, models: Sequence[str]) -> Figure:
+    """Compared (driver, state) cells per n_limit and model, modelled ones solid.
+
+    ``counts`` has columns ``n_limit``, ``model``, ``compared``, ``modelled``.
+    """
+    lims = sorted(int(v) for v in counts["n_limit"].unique()) if len(counts) else []
+    shown = [m for m in models if m in set(counts["model"].astype(str))] if len(counts) else []
+    fig = new_figure(7.0, 3.8)
+    ax = fig.add_subplot()
+    width = 0.84 / max(len(shown), 1)
+    x = np.arange(len(lims))
+    for i, m in enumerate(shown):
+        sub = counts[counts["model"].astype(str) == m].set_index("n_limit")
+        comp = sub["compared"].reindex(lims).fillna(0).to_numpy(np.float64)
+        mod = sub["modelled"].reindex(lims).fillna(0).to_numpy(np.float64)
+        st = model_style(m)
+        xs = x - 0.42 + width * (i + 0.5)
+        ax.bar(xs, comp, width=width, color="none", edgecolor=st.color, linewidth=1.2)
+        ax.bar(xs, mod, width=width, color=st.color, hatch=st.hatch, edgecolor="white",
+               linewidth=0.3, label=model_title(m))  # fmt: skip
+    if not shown:
+        _no_data(ax)
+    ax.set_xticks(x, [f"n_limit = {lim}" for lim in lims])
+    ax.set_ylabel("driver states (cells)")
+    ax.set_title("States compared (outline) and successfully modelled (filled), per n_limit")
+    ax.grid(True, axis="y", alpha=0.3)
+    if shown:
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=4, fontsize="small",
+                  frameon=False)  # fmt: skip
+    return fig
+
+
+CLASS_NAMES = (("close", "nominal", "far"), ("approaching", "stable", "distancing"))
+
+
+def class_heatmaps(
+    tables: Sequence[tuple[str, npt.NDArray[np.float64], npt.NDArray[np.int64]]], title: str
+) -> Figure:
+    """% of compared cells modelled by the front slot's distance x motion class.
+
+    ``tables`` holds ``(model, pct (3, 3), cells (3, 3))``: rows distance, columns motion.
+    """
+    n = max(len(tables), 1)
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    fig = new_figure(2.6 * cols + 0.8, 2.3 * rows + 0.7)
+    axes = fig.subplots(rows, cols, squeeze=False)
+    im = None
+    for k, ax in enumerate(axes.flat):
+        if k >= len(tables):
+            ax.set_axis_off()
+            continue
+        m, pct, cells = tables[k]
+        im = ax.imshow(np.where(cells > 0, pct, np.nan), cmap="cividis", vmin=0, vmax=100)
+        for i in range(3):
+            for j in range(3):
+                text = f"{pct[i, j]:.0f} %\n({cells[i, j]:,})" if cells[i, j] else "-"
+                dark = cells[i, j] > 0 and pct[i, j] < 55
+                ax.text(j, i, text, ha="center", va="center", fontsize="x-small",
+                        color="white" if dark else "black")  # fmt: skip
+        ax.set_xticks(range(3), ["appr.", "stable", "dist."], fontsize="small")
+        ax.set_yticks(range(3), list(CLASS_NAMES[0]), fontsize="small")
+        ax.set_title(model_title(m), fontsize="small")
+    if im is not None:
+        fig.colorbar(im, ax=axes, label="modelled (% of compared cells)", shrink=0.8)
+    fig.supxlabel("front vehicle: motion (approaching, stable, distancing)", fontsize="small")
+    fig.supylabel("front vehicle: distance", fontsize="small")
+    fig.suptitle(title)
+    return fig
+
+
+def action_distributions(
+    panels: Sequence[tuple[str, npt.NDArray[np.float64], dict[str, npt.NDArray[np.float64]],
+                           dict[str, str]]],
+) -> Figure:
+    """Drivers' and models' action distributions in the most visited states.
+
+    ``panels`` holds ``(title, driver pmf (7,), {model: pmf (7,)}, {model: p-value text})``.
+    """
+    n = max(len(panels), 1)
+    cols = min(n, 2)
+    rows = -(-n // cols)
+    fig = new_figure(7.5, 2.5 * rows + 1.0)
+    axes = fig.subplots(rows, cols, squeeze=False, sharey=True)
+    x = np.arange(N_ACTIONS)
+    handles: dict[str, Any] = {}
+    for k, ax in enumerate(axes.flat):
+        if k >= len(panels):
+            ax.set_axis_off()
+            continue
+        title, driver, models, ptext = panels[k]
+        width = 0.84 / (len(models) + 1)
+        h = ax.bar(x - 0.42 + width / 2, 100 * driver, width=width, color="0.3",
+                   label="drivers (all their steps in the state)")  # fmt: skip
+        handles.setdefault("drivers", h)
+        for i, (m, pmf) in enumerate(models.items()):
+            st = model_style(m)
+            lab = model_title(m)
+            h = ax.bar(x - 0.42 + width * (i + 1.5), 100 * pmf, width=width, color=st.color,
+                       hatch=st.hatch, edgecolor="white", linewidth=0.3, label=lab)  # fmt: skip
+            handles.setdefault(lab, h)
+        ax.set_title(title, fontsize="small")
+        ax.text(0.99, 0.97, "\n".join(f"{model_title(m)}: {t}" for m, t in ptext.items()),
+                transform=ax.transAxes, ha="right", va="top", fontsize="x-small",
+                bbox={"facecolor": "white", "alpha": 0.8, "linewidth": 0})  # fmt: skip
+        ax.set_xticks(x, [a.replace("_", "\n") for a in ACTION_NAMES], fontsize="x-small")
+        ax.set_ylim(0, 105)
+        ax.grid(True, axis="y", alpha=0.3)
+        if k % cols == 0:
+            ax.set_ylabel("steps (%)")
+    if not panels:
+        _no_data(axes[0, 0], "no state compared")
+    if handles:
+        fig.legend(list(handles.values()), list(handles), loc="outside lower center",
+                   ncol=min(len(handles), 4), fontsize="small", frameon=False)  # fmt: skip
+    fig.suptitle("Actions in the most visited states: drivers and models")
     return fig

@@ -38,6 +38,25 @@ figcaption { font-size: 0.85em; color: #444; max-width: 560px; }
 .grid { display: grid; grid-template-columns: repeat(auto-fill, minmax(540px, 1fr));
         gap: 0.5em 1.5em; }
 code { background: #f4f4f4; padding: 0 0.2em; }
+div.scroll { overflow-x: auto; max-width: 100%; }
+details { margin: 0.4em 0 1em; }
+details > summary { cursor: pointer; color: #333; font-weight: 600; }
+@media (max-width: 700px) {
+  body { padding: 0.8em 0.8em 2em; }
+  nav ul { columns: 1; }
+  .grid { grid-template-columns: 1fr; }
+}
+@media print {
+  body { max-width: none; padding: 0; font-size: 10pt; }
+  nav { display: none; }
+  h1, h2, h3, summary { break-after: avoid; page-break-after: avoid; }
+  figure, table, tr, .keep { break-inside: avoid; page-break-inside: avoid; }
+  .grid { display: block; }
+  figure { display: block; margin: 0.4em 0; }
+  figure img { max-height: 9in; border: none; }
+  div.scroll { overflow: visible; }
+  a { color: inherit; text-decoration: none; }
+}
 """
 
 
@@ -80,7 +99,8 @@ def table_html(df: pd.DataFrame, digits: int = 1) -> str:
             for v, t in zip(row, text, strict=True)
         )
         body.append(f"<tr>{cells}</tr>")
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+    table = f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+    return f'<div class="scroll">{table}</div>'  # a wide table scrolls, not the page
 
 
 def table_markdown(df: pd.DataFrame, digits: int = 1) -> str:
@@ -108,6 +128,10 @@ def render_html(title: str, subtitle: str, sections: Sequence[Section]) -> str:
     for s in sections:
         parts.append(f'<section id="{html.escape(s.key)}"><h2>{html.escape(s.title)}</h2>')
         parts += [f"<p>{html.escape(p)}</p>" for p in s.paragraphs]
+        if s.method:  # how it is computed: there for whoever wants it, folded away
+            parts.append('<details class="method"><summary>How this is computed</summary>')
+            parts += [f"<p>{html.escape(p)}</p>" for p in s.method]
+            parts.append("</details>")
         if s.html:
             parts.append(s.html)
         if s.figures:
@@ -119,25 +143,36 @@ def render_html(title: str, subtitle: str, sections: Sequence[Section]) -> str:
                 )
             parts.append("</div>")
         for t in s.tables:
+            if t.collapsed:  # secondary tables: the caption is the summary line
+                parts.append(f'<details class="table"><summary>{html.escape(t.caption)}'
+                             f"</summary>{table_html(t.frame, t.digits)}</details>")  # fmt: skip
+                continue
+            # a heading and its table stay together on a printed page
+            parts.append('<div class="keep">')
             if t.caption:
                 parts.append(f"<h3>{html.escape(t.caption)}</h3>")
             parts.append(table_html(t.frame, t.digits))
+            parts.append("</div>")
         parts.append("</section>")
     parts.append("</body></html>")
     return "\n".join(parts)
 
 
-def render_markdown(title: str, subtitle: str, sections: Sequence[Section]) -> str:
-    """``summary.md``: the same text and tables, figures as links to the PNG files."""
+def render_markdown(
+    title: str, subtitle: str, sections: Sequence[Section], formats: Sequence[str] = ("png",)
+) -> str:
+    """``summary.md``: the same text and tables, figures as links to their files (PNG, else
+    SVG, else the first format written)."""
+    ext = next((f for f in ("png", "svg") if f in formats), formats[0] if formats else "png")
     out = [f"# {title}", "", subtitle, ""]
     for s in sections:
         out += [f"## {s.title}", ""]
-        for p in s.paragraphs:
+        for p in [*s.paragraphs, *s.method]:
             out += [p, ""]
         for t in s.tables:
             if t.caption:
                 out += [f"**{t.caption}**", ""]
             out += [table_markdown(t.frame, t.digits), ""]
         for f in s.figures:
-            out += [f"![{f.caption}]({f.name}.png)", ""]
+            out += [f"![{f.caption}]({f.name}.{ext})", ""]
     return "\n".join(out)

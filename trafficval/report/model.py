@@ -16,17 +16,28 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
+from matplotlib.figure import Figure
 
 from trafficval.config import ReportConfig, SpacesConfig
 
 
 @dataclass
 class FigureItem:
-    """One figure: ``name`` is the PNG's file stem, ``png`` its bytes."""
+    """One figure: ``name`` is the files' stem, ``png`` the PNG's bytes (embedded in the
+    page) and ``files`` the other formats of ``report.formats`` (``{"svg": ..., "pdf": ...}``).
+
+    Make one with :func:`figure_item`, which renders every format the settings ask for.
+    """
 
     name: str
     caption: str
     png: bytes
+    files: dict[str, bytes] = field(default_factory=dict)
+
+    def formats(self, wanted: tuple[str, ...] = ("png",)) -> dict[str, bytes]:
+        """The bytes of each wanted format this figure has (PNG always)."""
+        have = {"png": self.png, **self.files}
+        return {fmt: have[fmt] for fmt in wanted if fmt in have}
 
 
 @dataclass
@@ -38,6 +49,7 @@ class TableItem:
     frame: pd.DataFrame
     digits: int = 1
     csv: bool = True
+    collapsed: bool = False  # the page shows it folded (<details>), the caption as summary
 
 
 @dataclass
@@ -49,6 +61,7 @@ class Section:
     paragraphs: list[str] = field(default_factory=list)
     tables: list[TableItem] = field(default_factory=list)
     figures: list[FigureItem] = field(default_factory=list)
+    method: list[str] = field(default_factory=list)  # how it is computed: folded on the page
     html: str = ""  # trusted extra markup, for builders that need more than the above
     extra_csv: list[TableItem] = field(default_factory=list)  # CSV only, not shown
 
@@ -105,6 +118,16 @@ class ReportContext:
 SectionBuilder = Callable[[ReportContext], list[Section]]
 
 
+def figure_item(config: ReportConfig, name: str, caption: str, fig: Figure) -> FigureItem:
+    """A :class:`FigureItem` of a drawn figure, in PNG (at ``config.dpi``, for the page)
+    and in every other format of ``config.formats``."""
+    from trafficval.report.figures import render
+
+    out = render(fig, ("png", *(f for f in config.formats if f != "png")), config.dpi)
+    png = out.pop("png")
+    return FigureItem(name, caption, png, out)
+
+
 def config_rows(obj: Any) -> list[tuple[str, str]]:
     """``(setting, value)`` rows of a settings dataclass or dict."""
     d = dataclasses.asdict(obj) if dataclasses.is_dataclass(obj) else dict(obj)  # type: ignore[arg-type]
@@ -118,4 +141,5 @@ __all__ = [
     "SectionBuilder",
     "TableItem",
     "config_rows",
+    "figure_item",
 ]

@@ -42,7 +42,7 @@ from trafficval.population import (
 )
 from trafficval.recovery import LOG_FLOOR
 from trafficval.report import figures as fg
-from trafficval.report.model import FigureItem, ReportContext, Section, TableItem
+from trafficval.report.model import ReportContext, Section, TableItem, figure_item
 from trafficval.report.recovery import policies_of
 
 OKABE_ITO = ("#E69F00", "#56B4E9", "#009E73", "#F0E442", "#0072B2", "#D55E00", "#CC79A7", "#000000")
@@ -256,7 +256,6 @@ def _section(
     table: pd.DataFrame,
     has_truth: bool,
 ) -> Section:
-    dpi = ctx.config.dpi
     steps = int(lik.n_steps.sum())
     shares = "; ".join(
         f"{t} {100 * s:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]"
@@ -366,26 +365,29 @@ def _section(
     examples = example_drivers(dyn, lik.n_steps, cfg.examples)
     labels = [_driver_label(table.iloc[int(i)]) for i in examples]
     figures = [
-        FigureItem(
+        figure_item(
+            ctx.config,
             "population_shares",
             "Population shares of the types with their "
             "bootstrap intervals" + (" (diamonds: the truth)" if true is not None else "") + ".",
-            fg.to_png(shares_figure(mix, true), dpi),
+            shares_figure(mix, true),
         ),
-        FigureItem(
+        figure_item(
+            ctx.config,
             "population_posteriors",
             "Every driver's posterior over the types "
             "(one column per driver, sorted by most likely type and its posterior).",
-            fg.to_png(posteriors_figure(lik.types, post), dpi),
+            posteriors_figure(lik.types, post),
         ),
     ]
     if len(examples):
         figures.append(
-            FigureItem(
+            figure_item(
+                ctx.config,
                 "population_tracks",
                 "The posterior along the tracks of example drivers (the "
                 "longest whose most likely type changes first).",
-                fg.to_png(tracks_figure(dyn, examples, labels), dpi),
+                tracks_figure(dyn, examples, labels),
             )
         )
     return Section(

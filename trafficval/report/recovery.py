@@ -26,7 +26,7 @@ from trafficval.recovery import (
     recovery,
 )
 from trafficval.report import figures as fg
-from trafficval.report.model import FigureItem, ReportContext, Section, TableItem
+from trafficval.report.model import ReportContext, Section, TableItem, figure_item
 from trafficval.validate import DRIVER_KEYS
 
 
@@ -222,12 +222,15 @@ def recovery_section(ctx: ReportContext) -> list[Section]:
     if entropy is not None:
         tables_extra.append(TableItem("model_entropy", "Entropy of the compared model "
                                       "distributions (uniform: 2.81 bits)", entropy))  # fmt: skip
-    figs = [
-        FigureItem(
-            f"recovery_confusion_n{main.n_limit}",
-            "True level x best-supported level (drivers; share of the row in brackets).",
-            fg.to_png(_confusion_figure(main.confusion, main.n_limit), ctx.config.dpi),
+    figs = [  # one per n_limit (the table below is the main n_limit's)
+        figure_item(
+            ctx.config,
+            f"recovery_confusion_n{r.n_limit}",
+            f"n_limit = {r.n_limit}: true level x best-supported level (drivers; share of the "
+            "row in brackets).",
+            _confusion_figure(r.confusion, r.n_limit),
         )
+        for r in recs
     ]
     conf = main.confusion.copy()
     conf.index = [f"true level-{k}" for k in conf.index]

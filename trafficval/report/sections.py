@@ -21,7 +21,14 @@ import pandas as pd
 from trafficval import __version__
 from trafficval.config import SpacesConfig
 from trafficval.report import figures as fg
-from trafficval.report.model import FigureItem, ReportContext, Section, TableItem, config_rows
+from trafficval.report.model import (
+    FigureItem,
+    ReportContext,
+    Section,
+    TableItem,
+    config_rows,
+    figure_item,
+)
 from trafficval.spaces import ACTION_NAMES, N_ACTIONS, SLOT_NAMES
 from trafficval.validate import (
     COMBINED,
@@ -33,7 +40,7 @@ from trafficval.validate import (
 
 
 def _figure(ctx: ReportContext, name: str, caption: str, fig: fg.Figure) -> FigureItem:
-    return FigureItem(name, caption, fg.to_png(fig, ctx.config.dpi))
+    return figure_item(ctx.config, name, caption, fig)
 
 
 def _vcfg(ctx: ReportContext) -> dict[str, object]:
@@ -93,12 +100,13 @@ def overview(ctx: ReportContext) -> list[Section]:
         "the combined one; it bounds the chance of rejecting a true level anywhere in the "
         "family, it does not take away the extra chances, and it is no fair comparison.",
     ]
+    shown, method = paras[:1], paras[1:]  # the filters and the combined model: folded
     if ctx.steps is None:
-        paras.append(
+        shown.append(
             "The data figures (gaps, accelerations, action and state shares) need "
             "the decision-step table: run trafficval report with --steps."
         )
-    return [Section("overview", "What is compared", paras)]
+    return [Section("overview", "What is compared", shown, method=method)]
 
 
 def _side_by_side(df: pd.DataFrame, keys: list[str], cols: dict[str, str]) -> pd.DataFrame:
@@ -262,7 +270,8 @@ def per_n_limit(ctx: ReportContext) -> list[Section]:
                 ctx,
                 f"difference_n{lim}",
                 f"n_limit = {lim}: per-driver difference of the percentages, level-k combined "
-                "minus uniform (filled: green where combined is better), and the same on the "
+                "minus uniform (filled: blue, hatched // where combined is better; orange, "
+                "dotted where it is worse), and the same on the "
                 "common set of states (dashed).",
                 fg.difference(diffs, f"Combined − uniform, n_limit = {lim}"),
             )
@@ -401,6 +410,13 @@ def data(ctx: ReportContext) -> list[Section]:
             "Mean acceleration over each decision step that is "
             "not a lane change, with the action-class boundaries.",
             fg.accelerations(steps["accel_mps2"].to_numpy(np.float64)[longitudinal], spaces),
+        ),
+        _figure(
+            ctx,
+            "speed",
+            "Speed of the drivers at each decision step (the data's speed distribution), "
+            "with its 10th, 50th and 90th percentile.",
+            fg.speed_distribution(steps["v_mps"].to_numpy(np.float64), spaces),
         ),
         _figure(
             ctx,

@@ -29,13 +29,14 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from trafficval.artifacts import atomic_path
+from trafficval.config import ReportConfig
 from trafficval.report import figures as fg
 from trafficval.report.model import (
-    FigureItem,
     ReportContext,
     Section,
     SectionBuilder,
     TableItem,
+    figure_item,
 )
 from trafficval.rl.diagnostics import (
     UNIFORM_ENTROPY,
@@ -195,14 +196,17 @@ def _top_table(diags: Sequence[TrainingDiagnostics]) -> pd.DataFrame:
                     "state": int(grp["state"].iloc[0]),
                     "visits": int(grp["visits"].iloc[-1]),
                     "final entropy": float(grp["entropy"].iloc[-1]),
-                    "state (slots: distance/motion)": str(grp["state_name"].iloc[0]),
+                    "state (each slot's distance/motion)": str(grp["state_name"].iloc[0]),
                 }
             )
     return pd.DataFrame(rows)
 
 
-def section_for(diags: Sequence[TrainingDiagnostics], dpi: int) -> list[Section]:
-    """The section for already loaded diagnostics (empty list if there are none)."""
+def section_for(
+    diags: Sequence[TrainingDiagnostics], dpi: int | ReportConfig
+) -> list[Section]:
+    """The section for already loaded diagnostics (empty list if there are none); ``dpi``
+    may be the report's settings (then every figure format of ``report.formats``)."""
     if not diags:
         return []
     names = {
@@ -218,8 +222,9 @@ def section_for(diags: Sequence[TrainingDiagnostics], dpi: int) -> list[Section]
         "episode ends beyond. Spikes are the policy oscillating between two near-best "
         "actions (the greedy action flips while Q lags).",
     }
+    config = dpi if isinstance(dpi, ReportConfig) else ReportConfig(dpi=dpi)
     figures = [
-        FigureItem(name, names[name], fg.to_png(draw(diags), dpi))
+        figure_item(config, name, names[name], draw(diags))
         for name, draw in zip(PLOT_NAMES, FIGURES, strict=True)
     ]
     paras = [
@@ -258,14 +263,14 @@ def training_diagnostics(ctx: ReportContext) -> list[Section]:
     """Section builder: diagnostics beside the policies the results were made from."""
     diags = [d for d in (read_diagnostics(s) for s in _policy_stems(ctx)) if d is not None]
     uniq = {d.level: d for d in diags}
-    return section_for([uniq[k] for k in sorted(uniq)], ctx.config.dpi)
+    return section_for([uniq[k] for k in sorted(uniq)], ctx.config)
 
 
 def training_section(policy_dir: str | Path) -> SectionBuilder:
     """Section builder for the diagnostics in an explicitly named policy folder."""
 
     def build(ctx: ReportContext) -> list[Section]:
-        return section_for(find_diagnostics(policy_dir), ctx.config.dpi)
+        return section_for(find_diagnostics(policy_dir), ctx.config)
 
     return build
 
