@@ -290,6 +290,7 @@ def run(
     demo: bool = False,
     retrain: bool = False,
     seed: int | None = None,
+    seeds: int = 1,
     on_stage: Callable[[str], None] | None = None,
     train_progress: TrainingProgress | None = None,
 ) -> RunSummary:
@@ -299,7 +300,8 @@ def run(
     ``demo=True`` runs the same path on synthetic traffic of known level-k drivers
     instead. ``out``: the folder (default ``reports/us101``, or ``reports/demo``). Policies
     trained before with the same settings, seed, version and code are reused
-    (``retrain=True`` trains anew). Returns a :class:`~trafficval.pipeline.RunSummary`
+    (``retrain=True`` trains anew). ``seeds=N`` trains N training seeds and the report
+    shows the spread of the headline across them. Returns a :class:`~trafficval.pipeline.RunSummary`
     (``.report`` is the ``index.html``); see :mod:`trafficval.pipeline` for every file.
     """
     from trafficval.pipeline import run as _run
@@ -309,5 +311,5 @@ def run(
     return _run(
         _config(config), run_out(out, demo=demo),
         data=None if data is None else _paths(data), demo=demo, retrain=retrain, seed=seed,
-        on_stage=on_stage, train_progress=train_progress,
+        seeds=seeds, on_stage=on_stage, train_progress=train_progress,
     )  # fmt: skip

@@ -18,6 +18,12 @@ what was made before with the same settings, and records what it did:
     who is which level: the population shares of the types with bootstrap intervals
     and each driver's posterior (the report's population section,
     :mod:`trafficval.population`, with the ``population`` settings);
+``<out>/seeds/seed-<s>/``
+    with ``seeds = N > 1`` (``trafficval run --seeds N``): the policies and observable
+    models of the other training seeds ``train.seed + i * uncertainty.seed_stride``,
+    each validated against the same decision steps; the headline of every seed travels
+    in the results' metadata (``seeds``), and the report shows its spread
+    (``seeds.csv``, ``seed_spread.csv``; :func:`seed_headlines`);
 ``<out>/index.html``, ``summary.md``, figures and tables
     the report.
 
@@ -389,6 +395,54 @@ def chosen_summary(results: Any) -> list[dict[str, Any]]:
     return rows
 
 
+def training_seeds(config: Config, n: int) -> list[int]:
+    """The ``n`` training seeds of ``run --seeds n``: ``train.seed + i * seed_stride``."""
+    if not (isinstance(n, int) and n >= 1):
+        raise ValueError(f"seeds must be an integer >= 1, got {n!r}")
+    return [config.train.seed + i * config.uncertainty.seed_stride for i in range(n)]
+
+
+def _headline_rows(seed: int, headline: Any) -> list[dict[str, Any]]:
+    """One seed's headline (:func:`trafficval.validate.headline`) as the report's rows."""
+    return [
+        {"seed": int(seed), "n_limit": int(r["n_limit"]), "set": str(r["set"]),
+         "model": str(r["model"]), "pct": float(r["pooled_pct"]),
+         "n_states": int(r["compared_states"]), "drivers": int(r["drivers"])}
+        for r in headline.to_dict("records")
+    ]  # fmt: skip
+
+
+def seed_headlines(
+    config: Config,
+    out: Path,
+    first: Any,
+    n: int,
+    *,
+    truth: Path | None,
+    retrain: bool = False,
+    progress: Any = None,
+) -> dict[str, Any]:
+    """The headline of every training seed: ``first`` (the run's own validation, seed
+    ``train.seed``) and ``n - 1`` more trainings, each made into observable models (as
+    the run's, ``validate.models``) in ``out/seeds/seed-<s>`` and validated against the
+    run's decision steps. Returns ``{"seeds": [...], "rows": [...]}`` for the results'
+    metadata (rows: seed, n_limit, set, model, pct, n_states, drivers)."""
+    from trafficval.validate import validate_files
+
+    seeds = training_seeds(config, n)
+    rows = _headline_rows(seeds[0], first.headline)
+    for s in seeds[1:]:
+        cfg = replace(config, train=replace(config.train, seed=s))
+        folder = out / "seeds" / f"seed-{s}"
+        policies, _ = ensure_trained(cfg, folder, retrain=retrain, progress=progress)
+        _add_level0(policies, cfg)
+        if config.validate.models == "observable":
+            policies = make_observable_models(policies, cfg, folder / "models")
+        val = validate_files(out / "steps.parquet", policies, config.validate, truth_path=truth)
+        rows += _headline_rows(s, val.headline)
+    return {"seeds": seeds, "rows": rows}
+
+
 def compressed(path: Path) -> Path:
     """The demo's synthetic file, gzipped: ``path`` if it is, else ``path.gz`` made from it.
 
@@ -448,16 +502,19 @@ def run(
     demo: bool = False,
     retrain: bool = False,
     seed: int | None = None,
+    seeds: int = 1,
     on_stage: Callable[[str], None] | None = None,
     train_progress: Any = None,
 ) -> RunSummary:
-    """Ingest -> train -> validate -> report; see the module docstring."""
+    """Ingest -> train -> validate -> report; see the module docstring. ``seeds > 1``
+    trains that many training seeds and reports the spread (:func:`seed_headlines`)."""
     from trafficval.dataset import build_steps, write_steps
     from trafficval.report import write_report
     from trafficval.validate import validate_files, write_results
 
     if seed is not None:
         config = replace(config, train=replace(config.train, seed=seed))
+    training_seeds(config, seeds)  # refuse a bad count before any work
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = RunSummary(out=out_dir, synthetic=demo)
@@ -547,8 +604,18 @@ def run(
             )
     # the population section's settings travel with the results (trafficval.report.population)
     validation.metadata["config"]["population"] = asdict(config.population)
-    write_results(validation, out_dir / "results.parquet")
+    validation.metadata["config"]["uncertainty"] = asdict(config.uncertainty)
     done()
+    if seeds > 1:
+        done = stage(f"{seeds - 1} more training seeds")
+        validation.metadata["seeds"] = seed_headlines(
+            config, out_dir, validation, seeds, truth=summary.truth, retrain=retrain,
+            progress=train_progress,
+        )  # fmt: skip
+        summary.notes.append(("training seeds", ", ".join(
+            str(s) for s in validation.metadata["seeds"]["seeds"])))  # fmt: skip
+        done()
+    write_results(validation, out_dir / "results.parquet")
 
     done = stage("report")
     write_report(

@@ -24,10 +24,21 @@ examples:
   trafficval run                          # the files in data/ngsim/ -> reports/us101/
   trafficval run --data tests/data/ngsim/us101_commonroad_scenes.txt.gz --out reports/scenes
   trafficval run --demo                   # offline: synthetic traffic with a known answer
+  trafficval run --seeds 3                # three training seeds: the spread of the headline
   trafficval run --data us101-*.csv --config calib/best.toml --out reports/calibrated
   trafficval run --data us101-*.csv --set validate.models=chosen
         # against the policy tables (the paper's literal procedure)
 """
+
+
+def _count(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {n}")
+    return n
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,6 +63,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, metavar="reports/NAME",
                    help="report folder (default reports/us101, or reports/demo)")  # fmt: skip
     p.add_argument("--seed", type=seed_arg, default=None, help="seed (default: train.seed)")
+    p.add_argument("--seeds", type=_count, default=1, metavar="N",
+                   help="train N training seeds (train.seed + i * uncertainty.seed_stride), "
+                   "validate against each and report the spread of the headline across them "
+                   "(seeds.csv); the other sections use the first seed")  # fmt: skip
     p.add_argument("--retrain", action="store_true", help="train even if cached policies match")
     add_config_arguments(p)
     return p
@@ -81,7 +96,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             summary = run(
                 args.data, out, config, demo=args.demo, retrain=args.retrain,
-                seed=args.seed, on_stage=on_stage,
+                seed=args.seed, seeds=args.seeds, on_stage=on_stage,
                 train_progress=BarProgress(args.quiet, config.train.levels),
             )  # fmt: skip
         except NoDataError as exc:

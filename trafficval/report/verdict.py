@@ -77,7 +77,7 @@ def _single_levels(ctx: ReportContext) -> list[str]:
 
 def _ci(lo: float, hi: float, digits: int = 1) -> str:
     if not (np.isfinite(lo) and np.isfinite(hi)):
-        return "-"
+        return "–"
     return f"[{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
@@ -148,6 +148,7 @@ def headline_box(ctx: ReportContext) -> list[Section]:
     u = uncertainty_settings(ctx.meta)
     singles = [*_single_levels(ctx), UNIFORM]
     common = iv[(iv["set"] == "common") & iv["model"].isin(singles)]
+    own = iv[(iv["set"] == "all") & iv["model"].isin(singles)]
     ci_pct = f"{100 * u.ci:g}%"
     paras = [
         "Each single level and the uniform baseline on the common set of states (states "
@@ -159,7 +160,16 @@ def headline_box(ctx: ReportContext) -> list[Section]:
     tables = []
     caveats: list[str] = []
     for lim in ctx.n_limits:
-        sub = common[common["n_limit"] == lim]
+        sub, set_name = common[common["n_limit"] == lim], "common set"
+        if sub.empty:  # some model was compared nowhere: no state is compared for all
+            sub, set_name = own[own["n_limit"] == lim], "each model's own states"
+            never = sorted(set(singles) - set(sub["model"]))
+            caveats.append(
+                f"n_limit {lim} has no common set: "
+                + (f"{', '.join(never)} compared in no state (too few model visits), so "
+                   if never else "")
+                + "each model is shown on its own states, which differ"
+            )  # fmt: skip
         if sub.empty:
             continue
         rows = pd.DataFrame({
@@ -173,7 +183,7 @@ def headline_box(ctx: ReportContext) -> list[Section]:
             "states": sub["n_states"].to_numpy(),
             "drivers": sub["n_drivers"].to_numpy(),
         })  # fmt: skip
-        tables.append(TableItem(f"headline_box_n{lim}", f"n_limit = {lim} (common set)",
+        tables.append(TableItem(f"headline_box_n{lim}", f"n_limit = {lim} ({set_name})",
                                 rows, csv=False))  # fmt: skip
         levels = sub[sub["model"] != UNIFORM]
         base = sub[sub["model"] == UNIFORM]
@@ -220,8 +230,11 @@ def headline_box(ctx: ReportContext) -> list[Section]:
     rec = _recovery_line(ctx)
     if rec:
         paras.append(rec)
-    if caveats:
-        paras.append("Caveat: " + caveats[0] + ".")
+    if caveats:  # the one that matters most: a missing common set, else the weakest n_limit
+        no_common = [c for c in caveats if "no common set" in c]
+        paras.append("Caveat: " + (no_common or caveats)[0] + ".")
+    elif not tables:
+        paras.append("No state was compared for any single level and uniform.")
     trained = [m for m, lv in ctx.levels.items() if lv >= 1]
     if trained:
         paras.append(
