@@ -210,6 +210,11 @@ RUN_FILES: tuple[tuple[str, str], ...] = (
         "recording",
     ),
     (
+        "seeds/",
+        "run --seeds N: the policies and observable models of the other training seeds "
+        "(seed-<s>/), each validated against the same drivers (the report's seeds.csv)",
+    ),
+    (
         "synthetic/",
         "the demo's synthetic NGSIM file (gzipped), truth.csv (each driver's "
         "generating level) and its metadata",
