@@ -28,8 +28,7 @@ PER_LIMIT = ("levels", "uniform", "difference", "histogram")
 DATA_FIGURES = ("front_gap", "acceleration", "actions", "state_components")
 POPULATION_FIGURES = ("population_shares", "population_posteriors", "population_tracks")
 DATA_FIGURES = (*DATA_FIGURES, "speed")
-PICTURES = ("paper_figure", "states_compared", "pvalues", "top_state_actions",
-            *(f"front_classes_n{lim}" for lim in (1, 3, 5)))  # fmt: skip
+PICTURES = ("paper_figure", "states_compared", "pvalues", "top_state_actions", "front_classes")
 N_FIGURES = 3 * len(PER_LIMIT) + len(DATA_FIGURES) + len(POPULATION_FIGURES) + len(PICTURES)
 
 
@@ -405,7 +404,7 @@ def test_page_prints_and_folds(report_dir: Path) -> None:
     page = _Page()
     page.feed(text)
     assert page.tags.count("table") == text.count('<div class="scroll"><table>') > 0
-    for stem in ("paper_figure", "pvalues", "top_state_actions", "front_classes_n3"):
+    for stem in ("paper_figure", "pvalues", "top_state_actions", "front_classes"):
         assert f"{stem}.png" in (report_dir / "summary.md").read_text()
 
 

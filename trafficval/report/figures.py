@@ -655,39 +655,53 @@ CLASS_NAMES = (("close", "nominal", "far"), ("approaching", "stable", "distancin
 
 
 def class_heatmaps(
-    tables: Sequence[tuple[str, npt.NDArray[np.float64], npt.NDArray[np.int64]]], title: str
+    tables: Sequence[tuple[int, str, npt.NDArray[np.float64], npt.NDArray[np.int64]]],
 ) -> Figure:
-    """% of compared cells modelled by the front slot's distance x motion class.
+    """% of compared cells modelled by the front slot's distance x motion class: a row of
+    panels per n_limit, a column per model.
 
-    ``tables`` holds ``(model, pct (3, 3), cells (3, 3))``: rows distance, columns motion.
+    ``tables`` holds ``(n_limit, model, pct (3, 3), cells (3, 3))``: in each panel rows
+    are the distance class, columns the motion class.
     """
-    n = max(len(tables), 1)
-    cols = min(n, 3)
-    rows = -(-n // cols)
-    fig = new_figure(2.6 * cols + 0.8, 2.3 * rows + 0.7)
-    axes = fig.subplots(rows, cols, squeeze=False)
+    lims = list(dict.fromkeys(t[0] for t in tables)) or [0]
+    models = list(dict.fromkeys(t[1] for t in tables)) or [""]
+    rows, cols = len(lims), len(models)
+    fig = new_figure(min(1.75 * cols + 1.4, 10.0), 1.65 * rows + 1.0)
+    axes = fig.subplots(rows, cols, squeeze=False, sharex=True, sharey=True)
     im = None
-    for k, ax in enumerate(axes.flat):
-        if k >= len(tables):
-            ax.set_axis_off()
-            continue
-        m, pct, cells = tables[k]
-        im = ax.imshow(np.where(cells > 0, pct, np.nan), cmap="cividis", vmin=0, vmax=100)
-        for i in range(3):
-            for j in range(3):
-                text = f"{pct[i, j]:.0f} %\n({cells[i, j]:,})" if cells[i, j] else "-"
-                dark = cells[i, j] > 0 and pct[i, j] < 55
-                ax.text(j, i, text, ha="center", va="center", fontsize="x-small",
-                        color="white" if dark else "black")  # fmt: skip
-        ax.set_xticks(range(3), ["appr.", "stable", "dist."], fontsize="small")
-        ax.set_yticks(range(3), list(CLASS_NAMES[0]), fontsize="small")
-        ax.set_title(model_title(m), fontsize="small")
+    at = {(lim, m): (pct, cells) for lim, m, pct, cells in tables}
+    for i, lim in enumerate(lims):
+        for j, m in enumerate(models):
+            ax = axes[i, j]
+            if (lim, m) not in at:
+                ax.set_axis_off()
+                continue
+            pct, cells = at[(lim, m)]
+            im = ax.imshow(np.where(cells > 0, pct, np.nan), cmap="cividis", vmin=0, vmax=100)
+            for r in range(3):
+                for c in range(3):
+                    text = f"{pct[r, c]:.0f}\n({cells[r, c]:,})" if cells[r, c] else "-"
+                    dark = cells[r, c] > 0 and pct[r, c] < 55
+                    ax.text(c, r, text, ha="center", va="center", fontsize=6.5,
+                            color="white" if dark else "black")  # fmt: skip
+            ax.set_xticks(range(3), ["appr.", "stable", "dist."], fontsize="x-small")
+            ax.set_yticks(range(3), list(CLASS_NAMES[0]), fontsize="x-small")
+            if i == 0:
+                ax.set_title(model_title(m), fontsize="small")
+            if j == 0:
+                ax.set_ylabel(f"n_limit = {lim}", fontsize="small")
     if im is not None:
-        fig.colorbar(im, ax=axes, label="modelled (% of compared cells)", shrink=0.8)
-    fig.supxlabel("front vehicle: motion (approaching, stable, distancing)", fontsize="small")
-    fig.supylabel("front vehicle: distance", fontsize="small")
-    fig.suptitle(title)
+        fig.colorbar(im, ax=axes, label="modelled (% of compared cells)", shrink=0.7)
+    else:
+        _no_data(axes[0, 0])
+    fig.supxlabel("front vehicle: motion class (approaching, stable, distancing)",
+                  fontsize="small")  # fmt: skip
+    fig.supylabel("front vehicle: distance class", fontsize="small")
+    fig.suptitle("States modelled (%) by the front vehicle's class; compared cells in brackets")
     return fig
+
+
+_ACTION_SHORT = ("maint.", "acc.", "dec.", "hard\nacc.", "hard\ndec.", "left", "right")
 
 
 def action_distributions(
@@ -701,7 +715,7 @@ def action_distributions(
     n = max(len(panels), 1)
     cols = min(n, 2)
     rows = -(-n // cols)
-    fig = new_figure(7.5, 2.5 * rows + 1.0)
+    fig = new_figure(7.5, 3.0 * rows + 1.0)
     axes = fig.subplots(rows, cols, squeeze=False, sharey=True)
     x = np.arange(N_ACTIONS)
     handles: dict[str, Any] = {}
@@ -724,8 +738,9 @@ def action_distributions(
         ax.text(0.99, 0.97, "\n".join(f"{model_title(m)}: {t}" for m, t in ptext.items()),
                 transform=ax.transAxes, ha="right", va="top", fontsize="x-small",
                 bbox={"facecolor": "white", "alpha": 0.8, "linewidth": 0})  # fmt: skip
-        ax.set_xticks(x, [a.replace("_", "\n") for a in ACTION_NAMES], fontsize="x-small")
-        ax.set_ylim(0, 105)
+        ax.set_xticks(x, list(_ACTION_SHORT), fontsize="x-small")
+        ax.set_ylim(0, 100 + 16 * max(len(ptext), 1))  # room for the p-values above the bars
+        ax.set_yticks(np.arange(0, 101, 25))
         ax.grid(True, axis="y", alpha=0.3)
         if k % cols == 0:
             ax.set_ylabel("steps (%)")

@@ -211,18 +211,18 @@ def failures_section(ctx: ReportContext) -> list[Section]:
         fg.pvalue_histograms(pvals, tested, ctx.n_limits, alpha)))  # fmt: skip
     spaces = ctx.spaces or SpacesConfig()
     heat_models = [m for m in [*_levels(ctx, 1), COMBINED, "uniform"] if m in present]
-    for lim in ctx.n_limits:
-        try:
-            tables = [(m, *_front_classes(cells, spaces, m, lim)) for m in heat_models]
-        except ValueError:  # state ids of another state space than the recorded one
-            break
+    try:
+        tables = [(lim, m, *_front_classes(cells, spaces, m, lim))
+                  for lim in ctx.n_limits for m in heat_models]  # fmt: skip
+    except ValueError:  # state ids of another state space than the recorded one
+        tables = []
+    if tables:
         figs.append(figure_item(
-            ctx.config, f"front_classes_n{lim}",
-            f"n_limit = {lim}: share of compared cells successfully modelled by the front "
-            "vehicle's distance (rows) and motion (columns) class, for each model (cells "
-            "compared in brackets). Dark cells are where a model fails.",
-            fg.class_heatmaps(tables, f"Modelled by the front vehicle's class, n_limit = {lim}"),
-        ))  # fmt: skip
+            ctx.config, "front_classes",
+            "Share of compared cells successfully modelled by the front vehicle's distance "
+            "(rows) and motion (columns) class, per n_limit (panel rows) and model (panel "
+            "columns; cells compared in brackets). Dark cells are where a model fails.",
+            fg.class_heatmaps(tables)))  # fmt: skip
     panels = _action_panels(ctx)
     if panels:
         figs.append(figure_item(

@@ -344,6 +344,14 @@ def _component_table(steps: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["component", "slot", "class_0", "class_1", "class_2"])
 
 
+_CLASS_COLUMNS = {
+    "class_0": "close / approaching / leftmost (%)",
+    "class_1": "nominal / stable / middle (%)",
+    "class_2": "far / distancing / rightmost (%)",
+}
+"""Readers' names of the state-component table's class columns."""
+
+
 _INGEST_ROWS = {
     "rows_read": "rows read",
     "rows_other_locations": "rows of other locations (not used)",
@@ -435,7 +443,7 @@ def data(ctx: ReportContext) -> list[Section]:
         {
             "action": list(ACTION_NAMES),
             "steps": np.bincount(act, minlength=7),
-            "share_pct": shares.to_numpy(),
+            "share (%)": shares.to_numpy(),
         }
     )
     paras = [
@@ -458,10 +466,8 @@ def data(ctx: ReportContext) -> list[Section]:
                 TableItem("actions", "Actions", act_t),
                 TableItem(
                     "state_components",
-                    "State components (% of steps; "
-                    "class 0/1/2 = close/nominal/far, approaching/stable/"
-                    "distancing, leftmost/middle/rightmost)",
-                    comps,
+                    "State components (% of steps in each class)",
+                    comps.rename(columns=_CLASS_COLUMNS),
                 ),
             ],
         )
