@@ -157,7 +157,7 @@ def headline_box(ctx: ReportContext) -> list[Section]:
         "resamples of the drivers (a driver's steps are dependent, so drivers, not steps, "
         "are resampled), and each level minus uniform (paired, percentage points)."
     ]
-    tables = []
+    tables: list[pd.DataFrame] = []
     caveats: list[str] = []
     for lim in ctx.n_limits:
         sub, set_name = common[common["n_limit"] == lim], "common set"
@@ -173,6 +173,7 @@ def headline_box(ctx: ReportContext) -> list[Section]:
         if sub.empty:
             continue
         rows = pd.DataFrame({
+            "n_limit": lim, "states": "common" if set_name == "common set" else "own",
             "model": sub["model"].to_numpy(),
             "% not rejected": sub["pct"].to_numpy(),
             f"{ci_pct} interval": [_ci(a, b) for a, b in zip(sub["ci_low"], sub["ci_high"],
@@ -180,11 +181,10 @@ def headline_box(ctx: ReportContext) -> list[Section]:
             "minus uniform (pp)": sub["diff_uniform_pp"].to_numpy(),
             "interval (pp)": [_ci(a, b) for a, b in zip(sub["diff_low"], sub["diff_high"],
                                                        strict=True)],
-            "states": sub["n_states"].to_numpy(),
+            "n states": sub["n_states"].to_numpy(),
             "drivers": sub["n_drivers"].to_numpy(),
         })  # fmt: skip
-        tables.append(TableItem(f"headline_box_n{lim}", f"n_limit = {lim} ({set_name})",
-                                rows, csv=False))  # fmt: skip
+        tables.append(rows)
         levels = sub[sub["model"] != UNIFORM]
         base = sub[sub["model"] == UNIFORM]
         if levels.empty or base.empty:
@@ -242,7 +242,19 @@ def headline_box(ctx: ReportContext) -> list[Section]:
             f"rejected) has {len(trained)} chances against uniform's one; it is shown after, in "
             "'Headline tables', and is no like-for-like comparison."
         )
-    return [Section("headline", "Headline", paras, tables=tables)]
+    items = (
+        [
+            TableItem(
+                "headline_box",
+                "Each level and uniform, per n_limit (headline.csv)",
+                pd.concat(tables, ignore_index=True),
+                csv=False,
+            )
+        ]
+        if tables
+        else []
+    )
+    return [Section("headline", "Headline", paras, tables=items)]  # fmt: skip
 
 
 def predictive_section(ctx: ReportContext) -> list[Section]:
