@@ -173,7 +173,7 @@ def headline_box(ctx: ReportContext) -> list[Section]:
         if sub.empty:
             continue
         rows = pd.DataFrame({
-            "n_limit": lim, "states": "common" if set_name == "common set" else "own",
+            "n_limit": lim, "set": "common" if set_name == "common set" else "own",
             "model": sub["model"].to_numpy(),
             "% not rejected": sub["pct"].to_numpy(),
             f"{ci_pct} interval": [_ci(a, b) for a, b in zip(sub["ci_low"], sub["ci_high"],
@@ -181,7 +181,7 @@ def headline_box(ctx: ReportContext) -> list[Section]:
             "minus uniform (pp)": sub["diff_uniform_pp"].to_numpy(),
             "interval (pp)": [_ci(a, b) for a, b in zip(sub["diff_low"], sub["diff_high"],
                                                        strict=True)],
-            "n states": sub["n_states"].to_numpy(),
+            "states": sub["n_states"].to_numpy(),
             "drivers": sub["n_drivers"].to_numpy(),
         })  # fmt: skip
         tables.append(rows)
