@@ -230,9 +230,9 @@ def headline_box(ctx: ReportContext) -> list[Section]:
     rec = _recovery_line(ctx)
     if rec:
         paras.append(rec)
-    if caveats:  # the one that matters most: a missing common set, else the weakest n_limit
-        no_common = [c for c in caveats if "no common set" in c]
-        paras.append("Caveat: " + (no_common or caveats)[0] + ".")
+    if caveats:  # the one that matters most: an n_limit without power, else no common set
+        weak = [c for c in caveats if "little power" in c]
+        paras.append("Caveat: " + (weak or caveats)[0] + ".")
     elif not tables:
         paras.append("No state was compared for any single level and uniform.")
     trained = [m for m, lv in ctx.levels.items() if lv >= 1]
