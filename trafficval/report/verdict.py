@@ -37,6 +37,8 @@ DISPLAY_NAMES = {
 """Reader's names of the combined rows (the CSVs keep the machine names)."""
 LOW_POWER_PCT = 70.0
 """Uniform accepted in more states than this (common set): the n_limit has little power."""
+FEW_DRIVERS = 30
+"""Fewer drivers than this: the box says its intervals are rough (few resampling units)."""
 SEEDS_COLUMNS: tuple[str, ...] = (
     "seed", "n_limit", "set", "model", "pct", "n_states", "drivers",
 )  # fmt: skip
@@ -201,7 +203,12 @@ def headline_box(ctx: ReportContext) -> list[Section]:
             f"n_limit = {lim}: best level {best['model']} {best['pct']:.1f}% "
             f"{_ci(best['ci_low'], best['ci_high'])}, uniform {b['pct']:.1f}% "
             f"{_ci(b['ci_low'], b['ci_high'])}: the best level is {verdict} "
-            f"({best['diff_uniform_pp']:+.1f} pp {_ci(best['diff_low'], best['diff_high'])})."
+            f"({best['diff_uniform_pp']:+.1f} pp {_ci(best['diff_low'], best['diff_high'])})"
+            + (
+                f"; only {int(best['n_drivers'])} drivers: a bootstrap over so few is rough."
+                if best["n_drivers"] < FEW_DRIVERS
+                else "."
+            )
         )
         if b["pct"] > LOW_POWER_PCT:
             caveats.append(
