@@ -283,9 +283,9 @@ def headline_intervals(
     if s.empty:
         return pd.DataFrame(columns=list(HEADLINE_CI_COLUMNS))
     driver = s.groupby(keys, sort=True, observed=True).ngroup().to_numpy(np.int64)
-    col_keys = s[["n_limit", "set", "model"]].astype(str).agg("\x1f".join, axis=1)
-    codes, uniques = pd.factorize(col_keys, sort=False)
-    n_drv, n_col = int(driver.max()) + 1, len(uniques)
+    groups = s.groupby(["n_limit", "set", "model"], sort=True, observed=True)
+    codes = groups.ngroup().to_numpy(np.int64)
+    n_drv, n_col = int(driver.max()) + 1, int(codes.max()) + 1
     flat = driver * n_col + codes
     size = n_drv * n_col
     comp = np.bincount(flat, weights=s["compared"].to_numpy(np.float64), minlength=size)
