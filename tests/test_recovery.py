@@ -150,7 +150,9 @@ def test_the_report_shows_the_recovery(run) -> None:
     assert "This meets the recovery criteria" in text
     assert (out / "report" / "recovery_confusion.csv").is_file()
     assert (out / "report" / "recovery_bayes.csv").is_file()
-    assert any(p.name == "recovery_confusion_n3.png" for p in files.figures)
+    # a confusion matrix for every n_limit of the results
+    lims = sorted(int(v) for v in run[0]["n_limit"].unique())
+    assert {f"recovery_confusion_n{lim}.png" for lim in lims} <= {p.name for p in files.figures}
 
 
 def test_the_population_mixture_of_an_unequal_mixture_is_recovered(

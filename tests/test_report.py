@@ -423,3 +423,9 @@ def test_most_visited_states_table_has_one_header_row() -> None:
     names = [c for c in table.columns]
     assert all(f">{c}<" in head.replace("&#x27;", "'") for c in names), head
     assert all(": " not in c and "_" not in c for c in names)
+    # a lone "a: b" column is a name, not a group; shared prefixes still group
+    lone = table_html(pd.DataFrame({"state (slots: distance/motion)": ["x"], "n": [1]}))
+    assert lone.count("<tr>") == 2 and "colspan" not in lone and ">state (slots: " in lone
+    grouped = table_html(pd.DataFrame({"model": ["a"], "all: n": [1], "all: pct": [2.0],
+                                       "common: n": [1], "common: pct": [2.0]}))  # fmt: skip
+    assert '<th colspan="2">all</th>' in grouped and '<th colspan="2">common</th>' in grouped

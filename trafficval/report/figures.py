@@ -80,17 +80,19 @@ _STYLES = {
     "level-3": Style(OKABE_ITO["bluish green"], (0, (1, 1)), "^", "xx"),
     "uniform": Style(OKABE_ITO["vermillion"], (0, (2, 4)), "X", "--"),
     "combined_bonferroni": Style(OKABE_ITO["reddish purple"], (0, (8, 2, 2, 2)), "P", "++"),
+    # the population section's empirical type (never drawn beside the combined models)
+    "empirical": Style("#999999", (0, (4, 1, 4, 4)), "h", "oo"),
 }
-_EXTRA = (
-    Style("#999999", (0, (4, 1, 4, 4)), "h", "oo"),
+_EXTRA = (  # level-4 and beyond
     Style(OKABE_ITO["yellow"], (0, (1, 2, 4, 2)), "*", "**"),
+    Style("#8C510A", (0, (2, 1, 2, 4)), "d", "||"),
 )
 CLASS_COLORS = ("#d95f02", "#7570b3", "#1b9e77")  # close/approaching, nominal/stable, far/dist.
 BETTER_COLOR, WORSE_COLOR = OKABE_ITO["blue"], OKABE_ITO["orange"]  # difference fills
 PCT_LABEL = "states successfully modelled (% of compared)"
-MODEL_TITLES = {
+MODEL_TITLES = {  # as trafficval.report.verdict.DISPLAY_NAMES names them in the tables
     "combined": "combined (any level)",
-    "combined_bonferroni": "combined, Bonferroni (any level at alpha/k)",
+    "combined_bonferroni": "combined (any level at alpha/L, more lenient)",
 }
 
 

@@ -78,12 +78,16 @@ def table_html(df: pd.DataFrame, digits: int = 1) -> str:
     """A plain HTML table; numbers right-aligned, text left-aligned."""
     cols = list(df.columns)
     text = [not pd.api.types.is_numeric_dtype(df[c]) for c in cols]
+    prefixes = [str(c).split(": ", 1)[0] if ": " in str(c) else "" for c in cols]
+    # "set: name" columns get a spanning group header, but only a prefix two or more
+    # columns share: a lone "a: b" is a name with a colon, not a group of one
+    groups = [g if g and prefixes.count(g) > 1 else "" for g in prefixes]
     head = "".join(
-        f'<th class="{"text" if t else "num"}">{html.escape(str(c).split(": ", 1)[-1])}</th>'
-        for c, t in zip(cols, text, strict=True)
+        f'<th class="{"text" if t else "num"}">'
+        f"{html.escape(str(c).split(': ', 1)[-1] if g else str(c))}</th>"
+        for c, t, g in zip(cols, text, groups, strict=True)
     )
-    groups = [str(c).split(": ", 1)[0] if ": " in str(c) else "" for c in cols]
-    if any(groups):  # "set: name" columns get a spanning group header
+    if any(groups):
         spans: list[list[object]] = []
         for g in groups:
             if spans and spans[-1][0] == g:

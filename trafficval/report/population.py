@@ -7,8 +7,9 @@ otherwise) and the validation's own floor. It writes ``population.csv``
 (:data:`~trafficval.population.POPULATION_COLUMNS`), the per-driver posteriors
 (``population_posteriors.csv``) and three figures: the shares with their intervals,
 every driver's posterior, and the posterior along the tracks of example drivers.
-New figures use the Okabe-Ito palette (Okabe and Ito 2008), distinguishable with
-every common colour-vision deficiency.
+Each type has its model's colour of every figure (the Okabe-Ito palette of
+:func:`trafficval.report.figures.model_style`, Okabe and Ito 2008), distinguishable
+with every common colour-vision deficiency.
 
 References
 ----------
@@ -27,10 +28,8 @@ import pandas as pd
 
 from trafficval.config import PopulationConfig, ValidateConfig
 from trafficval.population import (
-    EMPIRICAL,
     POPULATION_NAME,
     POSTERIORS_NAME,
-    UNIFORM,
     DynamicPosterior,
     PopulationMixture,
     TypeLikelihood,
@@ -45,20 +44,12 @@ from trafficval.report import figures as fg
 from trafficval.report.model import ReportContext, Section, TableItem, figure_item
 from trafficval.report.recovery import policies_of
 
-OKABE_ITO = ("#E69F00", "#56B4E9", "#009E73", "#F0E442", "#0072B2", "#D55E00", "#CC79A7", "#000000")
-"""orange, sky blue, bluish green, yellow, blue, vermillion, reddish purple, black."""
-_LEVEL_COLORS = ("#E69F00", "#56B4E9", "#009E73", "#0072B2", "#D55E00", "#F0E442")
 SHARE_TOLERANCE = 0.08  # issue 15's target: every estimated share within 0.08 of the truth
 
 
 def type_color(name: str) -> str:
-    """The Okabe-Ito colour of a type: levels in order, uniform purple, empirical black."""
-    if name == UNIFORM:
-        return "#CC79A7"
-    if name == EMPIRICAL:
-        return "#000000"
-    digits = "".join(ch for ch in name if ch.isdigit())
-    return _LEVEL_COLORS[int(digits or 0) % len(_LEVEL_COLORS)]
+    """The colour of a type: the model's own in every figure (:func:`fg.model_style`)."""
+    return fg.model_color(name)
 
 
 def settings(meta: dict[str, Any]) -> tuple[PopulationConfig, float]:

@@ -328,7 +328,8 @@ def decision_changes_section(ctx: ReportContext) -> list[Section]:
         table,
     )
     title = f"Decisions that change: {method} against {other}"
-    return [Section("decision-changes", title, paras, tables=[item], extra_csv=[csv])]
+    return [Section("decision-changes", title, paras[1:], method=paras[:1], tables=[item],
+                    extra_csv=[csv])]  # fmt: skip
 
 
 def _component_table(steps: pd.DataFrame) -> pd.DataFrame:
