@@ -584,39 +584,40 @@ def pvalue_histograms(
     n_limits: Sequence[int],
     alpha: float,
 ) -> Figure:
-    """Histograms of the cells' p-values: one panel per model (rows) and n_limit (columns).
+    """Histograms of the cells' p-values: a panel per n_limit, a step line per model.
 
     Under a true model the p-values of a continuous test are uniform; the discrete tests'
     are not (ties), but mass piled below ``alpha`` is the rejections.
     """
-    rows, cols = max(len(models), 1), max(len(n_limits), 1)
-    fig = new_figure(min(2.4 * cols + 1.0, 9.0), 1.45 * rows + 0.9)
-    axes = fig.subplots(rows, cols, sharex=True, sharey=True, squeeze=False)
+    cols = max(len(n_limits), 1)
+    fig = new_figure(min(2.6 * cols + 0.8, 9.0), 3.6)
+    axes = fig.subplots(1, cols, sharey=True, squeeze=False)[0]
     edges = np.linspace(0.0, 1.0, 21)
-    for i, m in enumerate(models):
-        st = model_style(m)
-        for j, lim in enumerate(n_limits):
-            ax = axes[i, j]
+    for ax, lim in zip(axes, n_limits, strict=False):
+        drawn = False
+        for m in models:
             p = pvalues.get((m, lim), np.zeros(0))
-            if p.size:
-                counts, _ = np.histogram(np.clip(p, 0, 1), bins=edges)
-                ax.bar(edges[:-1], 100.0 * counts / p.size, width=0.05, align="edge",
-                       color=st.color, hatch=st.hatch, edgecolor="white",
-                       linewidth=0.3)  # fmt: skip
-                low = 100 * np.mean(p < alpha)
-                ax.text(0.97, 0.9, f"{p.size:,} cells\n{low:.0f} % < {alpha:g}",
-                        transform=ax.transAxes, ha="right", va="top",
-                        fontsize="x-small")  # fmt: skip
-            else:
-                _no_data(ax, "not compared")
-            ax.axvline(alpha, color="0.2", linestyle=":", linewidth=1.0)
-            if i == 0:
-                ax.set_title(f"n_limit = {lim}", fontsize="small")
-            if j == 0:
-                ax.set_ylabel(f"{model_title(m)}\n% of cells", fontsize="small")
-            ax.grid(True, alpha=0.3)
-    fig.supxlabel(f"p-value of a driver's state (20 bins; dotted: alpha = {alpha:g})",
-                  fontsize="small")  # fmt: skip
+            if not p.size:
+                continue
+            counts, _ = np.histogram(np.clip(p, 0, 1), bins=edges)
+            st = model_style(m)
+            y = 100.0 * counts / p.size
+            low = 100 * np.mean(p < alpha)
+            ax.plot(edges, np.concatenate([y, y[-1:]]), drawstyle="steps-post", color=st.color,
+                    linestyle=st.linestyle, marker=st.marker, markevery=[0, 19],
+                    markersize=4, linewidth=1.5,
+                    label=f"{model_title(m)} ({low:.0f} % < {alpha:g})")  # fmt: skip
+            drawn = True
+        if not drawn:
+            _no_data(ax, "not compared")
+        ax.axvline(alpha, color="0.2", linestyle=":", linewidth=1.0)
+        ax.set_title(f"n_limit = {lim}", fontsize="small")
+        ax.set_xlim(0, 1)
+        ax.grid(True, alpha=0.3)
+        if drawn:
+            ax.legend(fontsize="x-small", frameon=False, loc="upper center")
+    axes[0].set_ylabel("cells (%, 20 bins)")
+    fig.supxlabel(f"p-value of a driver's state (dotted: alpha = {alpha:g})", fontsize="small")
     fig.suptitle("p-values per model and n_limit")
     return fig
 

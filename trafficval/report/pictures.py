@@ -205,9 +205,9 @@ def failures_section(ctx: ReportContext) -> list[Section]:
             pvals[(m, lim)] = tested_cells.loc[sel, "pvalue"].to_numpy(np.float64)
     figs.append(figure_item(
         ctx.config, "pvalues",
-        "Histograms of the cells' p-values per model (rows) and n_limit (columns); the "
-        f"bars left of the dotted line (alpha = {alpha:g}) are the rejected cells. A model "
-        "the drivers follow puts little mass there.",
+        "Histograms of the cells' p-values, a panel per n_limit and a line per model; the "
+        f"mass left of the dotted line (alpha = {alpha:g}) is the rejected cells. A model "
+        "the drivers follow puts little there.",
         fg.pvalue_histograms(pvals, tested, ctx.n_limits, alpha)))  # fmt: skip
     spaces = ctx.spaces or SpacesConfig()
     heat_models = [m for m in [*_levels(ctx, 1), COMBINED, "uniform"] if m in present]
