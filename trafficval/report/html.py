@@ -55,6 +55,9 @@ details > summary { cursor: pointer; color: #333; font-weight: 600; }
   figure { display: block; margin: 0.4em 0; }
   figure img { max-height: 9in; border: none; }
   div.scroll { overflow: visible; }
+  /* folded text is printed unfolded (browsers with ::details-content; others print the
+     summary line) */
+  details::details-content { content-visibility: visible; display: block; }
   a { color: inherit; text-decoration: none; }
 }
 """
