@@ -429,3 +429,53 @@ def test_most_visited_states_table_has_one_header_row() -> None:
     grouped = table_html(pd.DataFrame({"model": ["a"], "all: n": [1], "all: pct": [2.0],
                                        "common: n": [1], "common: pct": [2.0]}))  # fmt: skip
     assert '<th colspan="2">all</th>' in grouped and '<th colspan="2">common</th>' in grouped
+
+
+def test_pictures_count_what_the_headline_counts(results: tuple[Path, Path]) -> None:
+    """The 'where models fail' figures are drawn from the same cells as the headline:
+    per n_limit and model (combined = any level not rejected), the same compared and
+    modelled states; the front-class panels partition them."""
+    from trafficval.report.pictures import _cells, _counts, _front_classes
+
+    res, meta = read_results(results[0])
+    ctx = make_context(res, meta)
+    cells = _cells(ctx)
+    counts = _counts(cells).set_index(["n_limit", "model"])
+    head = ctx.headline[ctx.headline["set"] == "all"].astype({"model": str})
+    head = head.set_index(["n_limit", "model"])
+    for key, row in counts.iterrows():
+        assert row["compared"] == head.loc[key, "compared_states"], key
+        assert row["modelled"] == head.loc[key, "modelled_states"], key
+    for lim in ctx.n_limits:
+        for model in ("level-1", "combined", "uniform"):
+            pct, n = _front_classes(cells, SPACES, model, lim)
+            assert n.sum() == counts.loc[(lim, model), "compared"]
+            modelled = (pct * n / 100).sum()
+            assert modelled == pytest.approx(counts.loc[(lim, model), "modelled"])
+
+
+def test_top_state_actions_are_the_drivers_and_the_models(results: tuple[Path, Path]) -> None:
+    from trafficval.dataset import read_steps
+    from trafficval.report.pictures import TOP_STATES, _action_panels
+    from trafficval.report.recovery import policies_of
+
+    res, meta = read_results(results[0])
+    steps, steps_meta = read_steps(results[1])
+    ctx = make_context(res, meta, steps=steps, steps_meta=steps_meta)
+    panels = _action_panels(ctx)
+    visits = steps["state"].value_counts()
+    assert len(panels) == TOP_STATES
+    pols = policies_of(meta)
+    top = sorted(visits.to_numpy(), reverse=True)[:TOP_STATES]
+    for (title, driver, models, text), n in zip(panels, top, strict=True):
+        state = int(title.split(":", 1)[0].removeprefix("state "))
+        assert visits[state] == n  # the most visited states, most visited first
+        assert title.startswith(f"state {state}: {n:,} steps")
+        want = np.bincount(steps.loc[steps["state"] == state, "action"], minlength=7)
+        assert np.allclose(driver, want / want.sum())
+        assert np.allclose(models["level-1"], pols[1].probs[state])
+        assert np.allclose(models["uniform"], 1 / 7)
+        rows = res[(res["n_limit"] == 1) & (res["state"] == state)
+                   & (res["model"].astype(str) == "level-1")]  # fmt: skip
+        assert f"of {len(rows):,} not rejected" in text["level-1"]
+        assert f"median p {np.median(rows['pvalue']):.2g}" in text["level-1"]
