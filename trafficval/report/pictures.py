@@ -113,6 +113,12 @@ def _driver_counts(ctx: ReportContext) -> pd.DataFrame:
     return table
 
 
+def _top(counts: pd.DataFrame) -> list[int]:
+    """The :data:`TOP_STATES` states with the most driver steps, most first."""
+    totals = counts.sum(axis=1).sort_values(ascending=False, kind="stable")
+    return [int(s) for s in totals.index[:TOP_STATES]]
+
+
 def _action_panels(
     ctx: ReportContext,
 ) -> list[tuple[str, npt.NDArray[np.float64], dict[str, npt.NDArray[np.float64]],
@@ -127,10 +133,12 @@ def _action_panels(
     space = StateSpace(spaces)
     lim = min(ctx.n_limits)
     res = ctx.results[ctx.results["n_limit"] == lim]
+    top = _top(counts)
+    res = res[res["state"].isin(top)]  # a few states' rows: cheap to compare as strings
+    res = res.assign(model=res["model"].astype(str))
     models = [m for m in _levels(ctx, 1) if ctx.levels[m] in pols] + ["uniform"]
-    totals = counts.sum(axis=1).sort_values(ascending=False, kind="stable")
     panels = []
-    for state in totals.index[:TOP_STATES]:
+    for state in top:
         c = counts.loc[state].to_numpy(np.float64)
         pmfs: dict[str, npt.NDArray[np.float64]] = {}
         text: dict[str, str] = {}
@@ -142,7 +150,7 @@ def _action_panels(
                 if int(state) >= pol.probs.shape[0]:
                     continue
                 pmfs[m] = np.asarray(pol.probs[int(state)], dtype=np.float64)
-            rows = res[(res["model"].astype(str) == m) & (res["state"] == state)]
+            rows = res[(res["model"] == m) & (res["state"] == state)]
             if len(rows):
                 p = rows["pvalue"].to_numpy(np.float64)
                 kept = 100 * np.mean(~rows["rejected"].to_numpy(bool))
