@@ -16,12 +16,14 @@ Albaba et al. (2019), Figs. 3-5: per-driver percentages of successfully modelled
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
 from trafficval.config import SpacesConfig
+from trafficval.policy import Policy
 from trafficval.report import figures as fg
 from trafficval.report.model import FigureItem, ReportContext, Section, figure_item
 from trafficval.report.sections import _vcfg, _wide
@@ -113,6 +115,30 @@ def _driver_counts(ctx: ReportContext) -> pd.DataFrame:
     return table
 
 
+def _policies(ctx: ReportContext) -> dict[int, Policy]:
+    """The compared models (level >= 0) by level, from the paths the results record: as
+    recorded, else relative to the report inputs' folder or one of its parents (a path is
+    recorded relative to where ``trafficval validate`` ran). ``{}`` if one is unreadable."""
+    from trafficval.policy import PolicyError, load_policy
+
+    bases = [b for p in ctx.inputs for b in Path(p).resolve().parents]
+    out: dict[int, Policy] = {}
+    for item in ctx.meta.get("inputs", {}).get("policies", []):
+        path = Path(str(item.get("path", "")))
+        if path.suffix != ".npz":
+            continue
+        tries = [path] if path.is_absolute() else [path, *(b / path for b in bases)]
+        found = next((t for t in tries if t.is_file()), None)
+        if found is None:
+            return {}
+        try:
+            pol = load_policy(found.with_suffix(""))
+        except (PolicyError, OSError, ValueError):
+            return {}
+        out[pol.level] = pol
+    return out
+
+
 def _top(counts: pd.DataFrame) -> list[int]:
     """The :data:`TOP_STATES` states with the most driver steps, most first."""
     totals = counts.sum(axis=1).sort_values(ascending=False, kind="stable")
@@ -123,12 +149,10 @@ def _action_panels(
     ctx: ReportContext,
 ) -> list[tuple[str, npt.NDArray[np.float64], dict[str, npt.NDArray[np.float64]],
                 dict[str, str]]]:  # fmt: skip
-    from trafficval.report.recovery import policies_of
-
     counts = _driver_counts(ctx)
     if counts.empty:
         return []
-    pols = policies_of(ctx.meta)
+    pols = _policies(ctx)
     spaces = ctx.spaces or SpacesConfig()
     space = StateSpace(spaces)
     lim = min(ctx.n_limits)
@@ -136,7 +160,7 @@ def _action_panels(
     top = _top(counts)
     res = res[res["state"].isin(top)]  # a few states' rows: cheap to compare as strings
     res = res.assign(model=res["model"].astype(str))
-    models = [m for m in _levels(ctx, 1) if ctx.levels[m] in pols] + ["uniform"]
+    models = [m for m in _levels(ctx) if ctx.levels[m] in pols] + ["uniform"]
     panels = []
     for state in top:
         c = counts.loc[state].to_numpy(np.float64)
@@ -218,7 +242,7 @@ def failures_section(ctx: ReportContext) -> list[Section]:
         "the drivers follow puts little there.",
         fg.pvalue_histograms(pvals, tested, ctx.n_limits, alpha)))  # fmt: skip
     spaces = ctx.spaces or SpacesConfig()
-    heat_models = [m for m in [*_levels(ctx, 1), COMBINED, "uniform"] if m in present]
+    heat_models = [m for m in [*_levels(ctx), COMBINED, "uniform"] if m in present]
     try:
         tables = [(lim, m, *_front_classes(cells, spaces, m, lim))
                   for lim in ctx.n_limits for m in heat_models]  # fmt: skip
