@@ -71,7 +71,10 @@ def reward_figure(diags: Sequence[TrainingDiagnostics]) -> Figure:
             y = ep[col] * scale
             if window > 1:
                 ax.plot(ep["episode"], y, color=color, linewidth=0.7, alpha=0.35)
-            ax.plot(ep["episode"], _rolling(y, len(ep)), color=color, linewidth=2.0, label=label)
+            st = fg.model_style(d.label)  # the level's line style and marker, as everywhere
+            ax.plot(ep["episode"], _rolling(y, len(ep)), color=color, linewidth=2.0,
+                    linestyle=st.linestyle, marker=st.marker, markevery=0.1, markersize=5,
+                    label=label)  # fmt: skip
     top.set_ylabel("mean reward per learner step")
     top.set_title("Training: learners' reward per episode")
     top.grid(True, alpha=0.3)
@@ -96,10 +99,13 @@ def entropy_figure(diags: Sequence[TrainingDiagnostics]) -> Figure:
     for d in diags:
         ep = d.episodes
         color = fg.model_color(d.label)
+        marker = fg.model_style(d.label).marker  # the level's marker; solid/dashed: the mean
         ax.plot(ep["episode"], ep["entropy_visited"], color=color, linewidth=2.0,
+                marker=marker, markevery=0.1, markersize=5,
                 label=f"{d.label}: mean over visited states")  # fmt: skip
         ax.plot(ep["episode"], ep["entropy_weighted"], color=color, linewidth=2.0,
-                linestyle="--", label=f"{d.label}: weighted by visits")  # fmt: skip
+                linestyle="--", marker=marker, markevery=0.1, markersize=5,
+                markerfacecolor="white", label=f"{d.label}: weighted by visits")  # fmt: skip
     ax.set_ylim(0.0, UNIFORM_ENTROPY * 1.08)
     ax.set_xlabel("episode")
     ax.set_ylabel("policy entropy (nats)")
@@ -127,6 +133,7 @@ def top_states_figure(diags: Sequence[TrainingDiagnostics]) -> Figure:
             if rows.empty:
                 continue
             ax.plot(rows["visits"], rows["entropy"], color=color, linestyle=style, linewidth=1.8,
+                    marker=fg.model_style(d.label).marker, markevery=0.1, markersize=5,
                     label=f"{d.label}, {'most' if rank == 1 else '2nd most'} visited state "
                     f"({int(rows['visits'].iloc[-1]):,} visits)")  # fmt: skip
             drawn += 1
@@ -244,7 +251,8 @@ def section_for(
 
 def _policy_stems(ctx: ReportContext) -> list[Path]:
     recorded = ctx.meta.get("inputs", {}).get("policies", []) or []
-    bases = [Path(p).parent for p in ctx.inputs]
+    # a recorded path is relative to where validate ran: the results' folder or a parent
+    bases = [b for p in ctx.inputs for b in Path(p).resolve().parents]
     stems = []
     for entry in recorded:
         path = Path(str(entry.get("path", "")))
