@@ -118,7 +118,8 @@ def posteriors_figure(types: tuple[str, ...], post: npt.NDArray[np.float64]) -> 
     base = np.zeros(n)
     for j, name in enumerate(types):
         top = base + p[:, j]
-        ax.stairs(top, edges, baseline=base, fill=True, color=type_color(name), label=name)
+        ax.stairs(top, edges, baseline=base, fill=True, color=type_color(name), label=name,
+                  hatch=fg.model_style(name).hatch, edgecolor="white", linewidth=0)  # fmt: skip
         base = top
     for b in np.flatnonzero(np.diff(best[order])):  # where the most likely type changes
         ax.axvline(edges[b + 1], color="black", linewidth=0.8)
@@ -162,6 +163,7 @@ def tracks_figure(
                 t[name].to_numpy(),
                 where="post",
                 color=type_color(name),
+                linestyle=fg.model_style(name).linestyle,
                 label=name,
                 linewidth=1.6,
             )
