@@ -4,11 +4,19 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import json
 
 import numpy as np
 import pytest
 
-from trafficval.config import RewardConfig, SimConfig, SpacesConfig, load_config
+from trafficval.config import (
+    PAPER_LEVEL0_RULE,
+    QUEUE_LEVEL0_RULE,
+    RewardConfig,
+    SimConfig,
+    SpacesConfig,
+    load_config,
+)
 from trafficval.policy import Policy, load_policy, save_policy, uniform_policy
 from trafficval.scene import find_neighbours
 from trafficval.sim.core import BatchedSim
@@ -26,6 +34,7 @@ from trafficval.sim.streams import BatchedGenerator, spawn_generators
 from trafficval.spaces import Action, Distance, Motion, Slot, StateSpace, observe
 
 SP = SpacesConfig()
+PAPER = SpacesConfig(level0_rule=PAPER_LEVEL0_RULE)  # the rule LEVEL0_EXPECTED spells out
 CFG = SimConfig()
 VMIN, VMAX, L = CFG.v_min_mps, CFG.v_max_mps, CFG.road_length_m
 
@@ -381,15 +390,15 @@ def test_level0_over_all_states_depends_on_the_front_slot_only() -> None:
     space = StateSpace(SP)
     s = np.arange(space.size)
     d, m, _ = space.decode(s)
-    acts = level0_actions(s, SP)
+    acts = level0_actions(s, PAPER)
     want = np.array(
         [LEVEL0_EXPECTED[(Distance(a), Motion(b))] for a, b in zip(d[:, 0], m[:, 0], strict=True)]
     )
     np.testing.assert_array_equal(acts, want)
-    probs = level0_probs(SP)
+    probs = level0_probs(PAPER)
     np.testing.assert_array_equal(probs.argmax(axis=1), acts)
     assert np.all(probs.sum(axis=1) == 1.0)
-    np.testing.assert_array_equal(Level0Driver(SP).act(s[:100], None), acts[:100])
+    np.testing.assert_array_equal(Level0Driver(PAPER).act(s[:100], None), acts[:100])
 
 
 def test_level0_policy_is_a_valid_policy_file(tmp_path) -> None:  # type: ignore[no-untyped-def]
@@ -398,6 +407,41 @@ def test_level0_policy_is_a_valid_policy_file(tmp_path) -> None:  # type: ignore
     rng = np.random.default_rng(1)
     s = rng.integers(0, StateSpace(SP).size, 500)
     np.testing.assert_array_equal(PolicyDriver(pol).act(s, rng), level0_actions(s, SP))
+
+
+def test_the_queue_rule_differs_from_the_papers_in_one_class(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """spaces.level0_rule is followed; the queue rule differs in distancing & close only."""
+    space = StateSpace(SP)
+    s = np.arange(space.size)
+    d, m, _ = space.decode(s)
+    assert SP.level0_rule == PAPER_LEVEL0_RULE  # the default
+    # a rule written in TOML (a list) is the same config, hashable, as the tuple
+    cfg, _ = load_config(
+        overrides=[f"spaces.level0_rule={list(QUEUE_LEVEL0_RULE)!r}".replace("'", '"')]
+    )
+    assert cfg.spaces.level0_rule == QUEUE_LEVEL0_RULE and hash(cfg.spaces)
+    changed = level0_actions(s, cfg.spaces) != level0_actions(s, SP)
+    queue = (d[:, Slot.FRONT] == Distance.CLOSE) & (m[:, Slot.FRONT] == Motion.DISTANCING)
+    np.testing.assert_array_equal(changed, queue)
+    assert np.all(level0_actions(s[queue], cfg.spaces) == Action.ACCELERATE)
+    assert np.all(Level0Driver(cfg.spaces).act(s[queue], None) == Action.ACCELERATE)
+    # a policy file from before the setting was trained against the paper's rule
+    path = save_policy(level0_policy(SP), tmp_path / "level-0")
+    meta = json.loads(path.with_suffix(".json").read_text())
+    del meta["spaces"]["level0_rule"]
+    path.with_suffix(".json").write_text(json.dumps(meta))
+    assert load_policy(path).spaces.level0_rule == PAPER_LEVEL0_RULE
+
+
+@pytest.mark.parametrize(
+    ("rule", "message"),
+    [(PAPER_LEVEL0_RULE[:8], "needs 9 actions"),
+     (("move_left", *PAPER_LEVEL0_RULE[1:]), r"unknown action\(s\) \['move_left'\]"),
+     (("brake", *PAPER_LEVEL0_RULE[1:]), "unknown action")],
+)  # fmt: skip
+def test_a_bad_level0_rule_is_refused(rule: tuple[str, ...], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        SpacesConfig(level0_rule=rule)
 
 
 # ---------------------------------------------------------------- reward

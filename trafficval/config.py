@@ -46,6 +46,22 @@ class ConfigError(ValueError):
     """A settings file or override that cannot be used; the message names file and key."""
 
 
+LEVEL0_ACTIONS = ("maintain", "accelerate", "decelerate", "hard_accelerate", "hard_decelerate")
+"""Actions the level-0 rule may take: the longitudinal ones (trafficval.spaces.Action)."""
+
+PAPER_LEVEL0_RULE: tuple[str, ...] = (
+    "hard_decelerate", "decelerate", "maintain",  # close: approaching, stable, distancing
+    "decelerate", "maintain", "accelerate",  # nominal
+    "accelerate", "accelerate", "accelerate",  # far
+)  # fmt: skip
+"""The paper's level-0 rule (DESIGN.md), by front (distance, motion) class."""
+
+QUEUE_LEVEL0_RULE: tuple[str, ...] = (*PAPER_LEVEL0_RULE[:2], "accelerate", *PAPER_LEVEL0_RULE[3:])
+"""The paper's rule, but a close leader that pulls away is followed (a queue discharges).
+
+A lever of issue 14, not the default: see ``spaces.level0_rule`` in defaults.toml."""
+
+
 @dataclass(frozen=True)
 class SpacesConfig:
     """Thresholds of the state and action spaces (DESIGN.md, Vocabulary)."""
@@ -66,9 +82,24 @@ class SpacesConfig:
     accel_high_mps2: float = 2.5
     hard_base_mps2: float = 3.5
     hard_sd_mps2: float = 0.3
+    level0_rule: tuple[str, ...] = PAPER_LEVEL0_RULE
 
     def __post_init__(self) -> None:
         _positive(self, "spaces", "close_m", "far_m", "sight_m", "hard_mps2", "n_lanes")
+        # a list from JSON metadata or TOML: a tuple keeps the config hashable
+        object.__setattr__(self, "level0_rule", tuple(self.level0_rule))
+        if len(self.level0_rule) != 9:
+            raise ConfigError(
+                "spaces.level0_rule needs 9 actions, one per front (distance, motion) class "
+                f"(close, nominal, far x approaching, stable, distancing), got "
+                f"{len(self.level0_rule)}"
+            )
+        unknown = sorted({a for a in self.level0_rule if a not in LEVEL0_ACTIONS})
+        if unknown:
+            raise ConfigError(
+                f"spaces.level0_rule: unknown action(s) {unknown}; the rule keeps its lane, "
+                f"choose from {list(LEVEL0_ACTIONS)}"
+            )
         _nonnegative(self, "spaces", "stable_mps", "maintain_mps2", "maintain_sd_mps2")
         _nonnegative(self, "spaces", "accel_low_mps2", "hard_base_mps2", "hard_sd_mps2")
         if not self.close_m <= self.far_m <= self.sight_m:

@@ -46,7 +46,7 @@ import numpy.typing as npt
 from numpy.lib import format as npy_format
 
 from trafficval.artifacts import atomic_path, write_text_atomic
-from trafficval.config import SpacesConfig
+from trafficval.config import PAPER_LEVEL0_RULE, SpacesConfig
 from trafficval.spaces import N_ACTIONS, StateSpace
 
 FORMAT = "trafficval-policy"
@@ -244,7 +244,8 @@ def load_policy(path: str | Path, *, spaces: SpacesConfig | None = None) -> Poli
     meta = read_policy_metadata(js)  # each file's absence is found where it is read
     level = int(meta["level"])
     try:
-        pol_spaces = SpacesConfig(**meta["spaces"])
+        # files from before spaces.level0_rule were trained against the paper's rule
+        pol_spaces = SpacesConfig(**{"level0_rule": PAPER_LEVEL0_RULE, **meta["spaces"]})
     except (KeyError, TypeError, ValueError) as exc:
         raise PolicyError(f"{js}: bad metadata ({str(exc).splitlines()[0]})") from None
     if spaces is not None and pol_spaces != spaces:

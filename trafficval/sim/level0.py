@@ -1,12 +1,18 @@
-"""The level-0 driver: the fixed rule on the front slot (DESIGN.md, Vocabulary).
+"""The level-0 driver: a fixed rule on the front slot (DESIGN.md, Vocabulary).
 
-Level-0 is the anchor of the level-k hierarchy: level-1 is trained against it,
-so it must be exactly the rule of the design and nothing else:
+Level-0 is the anchor of the level-k hierarchy: level-1 is trained against it.
+The paper's rule (``trafficval.config.PAPER_LEVEL0_RULE``):
 
 * approaching & close -> hard decelerate;
 * approaching & nominal, or stable & close -> decelerate;
 * distancing & nominal, or far -> accelerate;
 * otherwise (stable & nominal, distancing & close) -> maintain.
+
+The rule is data (``spaces.level0_rule``: an action per front distance x motion
+class), the paper's by default. ``trafficval.config.QUEUE_LEVEL0_RULE`` differs in
+one class, distancing & close -> accelerate (a queue discharges; the paper's rule
+maintains until the gap is nominal), a lever measured for the speed target (the
+setting's comment in defaults.toml).
 
 Only the front slot matters; the other four slots and the lane position are
 ignored. The rule is evaluated once per state id (a table of ``S`` actions,
@@ -17,6 +23,7 @@ probability table usable wherever a :class:`~trafficval.policy.Policy` is.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
@@ -24,7 +31,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from trafficval.config import SpacesConfig
+from trafficval.config import PAPER_LEVEL0_RULE, SpacesConfig
 from trafficval.policy import Policy
 from trafficval.spaces import N_ACTIONS, Action, Distance, Motion, Slot, StateSpace
 
@@ -32,7 +39,9 @@ IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
 
 
-def level0_rule(distance: npt.ArrayLike, motion: npt.ArrayLike) -> IntArray:
+def level0_rule(
+    distance: npt.ArrayLike, motion: npt.ArrayLike, rule: Sequence[str] = PAPER_LEVEL0_RULE
+) -> IntArray:
     """Level-0 action from the front slot's distance and motion classes (any shape).
 
     Parameters
@@ -40,6 +49,10 @@ def level0_rule(distance: npt.ArrayLike, motion: npt.ArrayLike) -> IntArray:
     distance, motion : array of int
         :class:`~trafficval.spaces.Distance` and :class:`~trafficval.spaces.Motion`
         classes of the front slot, broadcastable to one shape.
+    rule : sequence of 9 str
+        The action (a lower-case :class:`~trafficval.spaces.Action` name) of each
+        front class, distance-major: close x (approaching, stable, distancing),
+        nominal x ..., far x ... (``spaces.level0_rule``); the paper's by default.
 
     Returns
     -------
@@ -49,23 +62,17 @@ def level0_rule(distance: npt.ArrayLike, motion: npt.ArrayLike) -> IntArray:
     d = np.asarray(distance, dtype=np.int64)
     m = np.asarray(motion, dtype=np.int64)
     d, m = np.broadcast_arrays(d, m)
-    out = np.full(d.shape, int(Action.MAINTAIN), dtype=np.int64)
-    approaching = m == Motion.APPROACHING
-    out[(d == Distance.FAR) | ((m == Motion.DISTANCING) & (d == Distance.NOMINAL))] = (
-        Action.ACCELERATE
-    )
-    out[
-        (approaching & (d == Distance.NOMINAL)) | ((m == Motion.STABLE) & (d == Distance.CLOSE))
-    ] = Action.DECELERATE
-    out[approaching & (d == Distance.CLOSE)] = Action.HARD_DECELERATE
-    return out
+    lookup = np.array([Action[a.upper()] for a in rule], dtype=np.int64)
+    if lookup.size != len(Distance) * len(Motion):
+        raise ValueError(f"a level-0 rule has 9 actions, got {lookup.size}")
+    return lookup[d * len(Motion) + m]
 
 
 @lru_cache(maxsize=8)
 def _table(spaces: SpacesConfig) -> IntArray:
     space = StateSpace(spaces)
     d, m, _ = space.decode(np.arange(space.size, dtype=np.int64))
-    table = level0_rule(d[:, Slot.FRONT], m[:, Slot.FRONT])
+    table = level0_rule(d[:, Slot.FRONT], m[:, Slot.FRONT], spaces.level0_rule)
     table.setflags(write=False)  # shared by every caller through the cache
     return table
 
