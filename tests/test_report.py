@@ -193,6 +193,15 @@ def test_figures_survive_empty_inputs() -> None:
         fg.difference([("d", empty["level-1"], "red")], "t"),
         fg.front_gaps(np.array([np.nan]), SPACES),
         fg.accelerations(np.array([]), SPACES),
+        fg.speed_distribution(np.array([np.nan]), SPACES),
+        fg.pvalue_histograms({}, ["level-1", "uniform"], [1, 3], 0.05),
+        fg.states_compared(
+            pd.DataFrame(columns=["n_limit", "model", "compared", "modelled"]), ["level-1"]
+        ),
+        fg.class_heatmaps([]),
+        fg.action_distributions([]),
+        fg.paper_figure([], ["level-1"], width_in=3.5, font_pt=7.0),
+        fg.paper_figure([(1, empty)], ["level-1", "uniform"], width_in=3.5, font_pt=7.0),
     ):
         assert fg.to_png(fig, 60).startswith(PNG_MAGIC)
     assert fg.model_color("level-1") != fg.model_color("level-2")

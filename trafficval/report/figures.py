@@ -560,14 +560,15 @@ def speed_distribution(v_mps: npt.ArrayLike, spaces: SpacesConfig | None = None)
         top = max(float(np.percentile(v, 99.5)), 1.0)
         ax.hist(np.clip(v, 0, top), bins=list(np.linspace(0, top, 61)), color="0.35",
                 histtype="stepfilled", alpha=0.75)  # fmt: skip
-        for q, style in ((50, "-"), (10, ":"), (90, ":")):
-            x = float(np.percentile(v, q))
-            ax.axvline(x, color=OKABE_ITO["blue"], linestyle=style, linewidth=1.2)
-            ax.text(x, 0.97, f" {'median' if q == 50 else f'{q}th'} {x:.1f}",
-                    transform=ax.get_xaxis_transform(), va="top", fontsize="small",
-                    color=OKABE_ITO["blue"])  # fmt: skip
+        for q, style in ((10, ":"), (50, "-"), (90, "--")):  # in the legend: close lines
+            x = float(np.percentile(v, q))  # would overwrite each other's labels
+            name = "median" if q == 50 else f"{q}th percentile"
+            ax.axvline(x, color=OKABE_ITO["blue"], linestyle=style, linewidth=1.4,
+                       label=f"{name} {x:.1f} m/s")  # fmt: skip
         if spaces is not None and spaces.own_speed:
-            ax.axvline(spaces.slow_mps, color=OKABE_ITO["vermillion"], linestyle="--")
+            ax.axvline(spaces.slow_mps, color=OKABE_ITO["vermillion"], linestyle="-.",
+                       label=f"own-speed class: slow below {spaces.slow_mps:g} m/s")  # fmt: skip
+        ax.legend(fontsize="small", frameon=False, loc="upper right")
         ax.set_xlim(0, top)
     else:
         _no_data(ax, "no steps")
