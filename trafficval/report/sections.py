@@ -238,8 +238,8 @@ def per_n_limit(ctx: ReportContext) -> list[Section]:
             _figure(
                 ctx,
                 f"uniform_n{lim}",
-                f"n_limit = {lim}: the same for the uniform baseline (level-k combined "
-                "dashed, for reference).",
+                f"n_limit = {lim}: the same for the uniform baseline (level-k combined, thin, "
+                "for reference).",
                 fg.sorted_percentages(
                     wide,
                     ["uniform", COMBINED],
