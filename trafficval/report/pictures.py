@@ -31,8 +31,8 @@ from trafficval.spaces import N_ACTIONS, StateSpace
 from trafficval.validate import COMBINED, COMBINED_BONFERRONI, COUNT_COLUMNS, DRIVER_KEYS
 
 PRINT_DPI = 300
-"""Resolution of the paper figure's PNG at least (a journal's minimum for line art is
-300-600 dpi); SVG and PDF are vector."""
+"""Resolution of the paper figure's PNG at least (the common minimum for colour images;
+bitmapped line art wants ~1000 dpi, so print from the vector SVG or PDF)."""
 
 TOP_STATES = 4
 """States drawn in the action-distribution figure (the most visited)."""
