@@ -58,6 +58,10 @@ def test_demo_runs_end_to_end_and_recovers_the_known_drivers(
     assert (out / "realism.csv").is_file() and (out / "realism.png").is_file()
     page = (out / "index.html").read_text()
     assert "SYNTHETIC" in page and "Recovery of known drivers" in page
+    # the headline box first, with the recovery verdict and the held-out prediction
+    box = page[page.index('id="headline"') : page.index('id="overview"')]
+    assert "Recovery (SYNTHETIC data" in box and "Held-out prediction" in box
+    assert (out / "predictive.csv").is_file() and "ci_low" in (out / "headline.csv").read_text()
     # who is which level: population.csv beside the report, with the settings recorded
     import pandas as pd
 
