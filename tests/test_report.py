@@ -358,7 +358,8 @@ def test_every_figure_in_every_format(results: tuple[Path, Path], tmp_path: Path
         f"{s}.{ext}" for s in stems for ext in ("png", "svg", "pdf"))
     for stem in stems:
         assert (tmp_path / "r" / f"{stem}.png").read_bytes().startswith(PNG_MAGIC)
-        assert (tmp_path / "r" / f"{stem}.pdf").read_bytes().startswith(b"%PDF")
+        pdf = (tmp_path / "r" / f"{stem}.pdf").read_bytes()
+        assert pdf.startswith(b"%PDF") and b"/Type3" not in pdf  # TrueType fonts, not Type 3
         root = ET.parse(tmp_path / "r" / f"{stem}.svg").getroot()
         assert root.tag.endswith("svg")
     readme = (tmp_path / "r" / "README.txt").read_text()

@@ -137,7 +137,9 @@ def render(fig: Figure, formats: Sequence[str], dpi: int) -> dict[str, bytes]:
             continue
         buf = io.BytesIO()
         meta = {"Date": None} if fmt == "svg" else {"CreationDate": None}
-        with matplotlib.rc_context({"svg.hashsalt": "trafficval"}):
+        # TrueType (Type 42) fonts in the PDF: Type 3, matplotlib's default, is refused by
+        # some publishers' PDF checks (IEEE PDF eXpress)
+        with matplotlib.rc_context({"svg.hashsalt": "trafficval", "pdf.fonttype": 42}):
             fig.savefig(buf, format=fmt, dpi=dpi, metadata=meta)
         out[fmt] = buf.getvalue()
     return out
