@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 from pathlib import Path
 
 import numpy as np
@@ -111,6 +113,9 @@ def test_human_names_and_the_bonferroni_variant_out_of_the_fair_comparisons(repo
     tables = tables[: tables.index("</section>")]
     fair = tables[tables.index("Model - uniform, per driver") :]
     assert "alpha/L" not in fair and "combined_bonferroni" not in fair
+    # the all/common tables per n_limit are folded (the box above has the common set)
+    folded = re.findall(r'<details class="table"><summary>n_limit = (\d+): every model', tables)
+    assert folded == ["1", "3", "5"][: len(folded)] and folded
 
 
 def test_predictive_csv_levels_uniform_and_empirical(report) -> None:

@@ -159,7 +159,10 @@ def headline_tables(ctx: ReportContext) -> list[Section]:
     for lim in ctx.n_limits:
         sub = _side_by_side(head[head["n_limit"] == lim], ["model"], cols)
         sub["model"] = sub["model"].astype(str).map(display_name)
-        per.append(TableItem(f"headline_n{lim}", f"n_limit = {lim}", sub, csv=False))
+        # folded: the headline box above has the common set's numbers; these are the detail
+        per.append(TableItem(f"headline_n{lim}",
+                             f"n_limit = {lim}: every model on all and on common states",
+                             sub, csv=False, collapsed=True))  # fmt: skip
     fair = ctx.comparisons[ctx.comparisons["model"].astype(str) != COMBINED_BONFERRONI]
     comp = fair.assign(better=100 * fair["better"], worse=100 * fair["worse"])
     comp_t = _side_by_side(
