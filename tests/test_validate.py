@@ -437,7 +437,11 @@ def test_cli_validate(
     )
     text = capsys.readouterr().out
     assert rc == 0 and out.exists()
-    assert "3 drivers" in text and "all: combined" in text and "n_limit 5" in text
+    assert "3 drivers" in text and "n_limit 5" in text
+    # the combined rows by the reports' names, not the CSVs' machine names
+    assert "all: combined (any level) " in text
+    assert "all: combined (any level at alpha/L, more lenient)" in text
+    assert "common: combined (any level) " in text and "combined_bonferroni" not in text
     res, meta = read_results(out)
     assert sorted(res["n_limit"].unique()) == [1, 5]
     assert meta["config"]["validate"]["n_limits"] == [1, 5]

@@ -155,8 +155,20 @@ SUMMARY_COLUMNS: tuple[str, ...] = (
 )
 COMBINED = "combined"
 COMBINED_BONFERRONI = "combined_bonferroni"
+DISPLAY_NAMES: dict[str, str] = {
+    COMBINED: "combined (any level)",
+    COMBINED_BONFERRONI: "combined (any level at alpha/L, more lenient)",
+}
+"""Reader's names of the combined rows (the CSVs keep the machine names): one chance per
+level against uniform's one, and the alpha/L variant is more lenient still."""
 SETS: tuple[str, ...] = ("all", "common")
 RESULTS_KIND = "validation-results"
+
+
+def display_name(model: str) -> str:
+    """The name a reader sees for a model or combined row (the reports, the README and
+    the command-line summaries)."""
+    return DISPLAY_NAMES.get(model, model)
 
 
 class ValidationError(ValueError):

@@ -81,7 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def headline_rows(headline: pd.DataFrame) -> list[tuple[str, str]]:
-    """Mean per-driver percentage (and drivers) per model and set, one column per n_limit."""
+    """Mean per-driver percentage (and drivers) per model and set, one column per n_limit;
+    the models by their reader's names (:func:`trafficval.validate.display_name`)."""
+    from trafficval.validate import display_name
+
     limits = sorted(headline["n_limit"].unique())
     rows = [("mean % modelled (drivers)", "  ".join(f"{'n_limit ' + str(x):>18}" for x in limits))]
     for set_ in ("all", "common"):
@@ -95,7 +98,9 @@ def headline_rows(headline: pd.DataFrame) -> list[tuple[str, str]]:
                     if len(r)
                     else f"{'-':>18}"
                 )
-            rows.append((f"{set_}: {model}", "  ".join(f"{c:>18}" for c in cells)))
+            rows.append(
+                (f"{set_}: {display_name(str(model))}", "  ".join(f"{c:>18}" for c in cells))
+            )
     return rows
 
 

@@ -40,6 +40,7 @@ from trafficval.spaces import (
     classify_action,
     classify_distance,
 )
+from trafficval.validate import DISPLAY_NAMES
 
 OKABE_ITO = {
     "black": "#000000",
@@ -90,10 +91,7 @@ _EXTRA = (  # level-4 and beyond
 CLASS_COLORS = ("#d95f02", "#7570b3", "#1b9e77")  # close/approaching, nominal/stable, far/dist.
 BETTER_COLOR, WORSE_COLOR = OKABE_ITO["blue"], OKABE_ITO["orange"]  # difference fills
 PCT_LABEL = "states successfully modelled (% of compared)"
-MODEL_TITLES = {  # as trafficval.report.verdict.DISPLAY_NAMES names them in the tables
-    "combined": "combined (any level)",
-    "combined_bonferroni": "combined (any level at alpha/L, more lenient)",
-}
+MODEL_TITLES = DISPLAY_NAMES  # as the tables, the README and the command line name them
 
 
 def model_style(name: str) -> Style:

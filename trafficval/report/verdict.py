@@ -27,14 +27,9 @@ from trafficval.config import UncertaintyConfig, ValidateConfig
 from trafficval.predictive import PREDICTIVE_NAME, HeldOut, held_out_loglik
 from trafficval.report.model import ReportContext, Section, TableItem
 from trafficval.uncertainty import headline_intervals
-from trafficval.validate import COMBINED, COMBINED_BONFERRONI, DRIVER_KEYS
+from trafficval.validate import COMBINED, DISPLAY_NAMES, DRIVER_KEYS, display_name
 
 UNIFORM = "uniform"
-DISPLAY_NAMES = {
-    COMBINED: "combined (any level)",
-    COMBINED_BONFERRONI: "combined (any level at alpha/L, more lenient)",
-}
-"""Reader's names of the combined rows (the CSVs keep the machine names)."""
 LOW_POWER_PCT = 70.0
 """Uniform accepted in more states than this (common set): the n_limit has little power."""
 FEW_DRIVERS = 30
@@ -45,11 +40,6 @@ SEEDS_COLUMNS: tuple[str, ...] = (
 SPREAD_COLUMNS: tuple[str, ...] = (
     "n_limit", "set", "model", "seeds", "min", "median", "max", "mean", "sd",
 )  # fmt: skip
-
-
-def display_name(model: str) -> str:
-    """The name a reader sees for a model or combined row."""
-    return DISPLAY_NAMES.get(model, model)
 
 
 def uncertainty_settings(meta: dict[str, Any]) -> UncertaintyConfig:
