@@ -513,36 +513,127 @@ def scenes_of(steps: pd.DataFrame, step_frames: int) -> int:
     return n
 
 
-def real_table(headline: pd.DataFrame) -> tuple[str, dict[int, int]]:
-    """The Markdown table of mean per-driver percentages (set 'all'); drivers per n_limit."""
-    from trafficval.validate import COMBINED, COMBINED_BONFERRONI
+def _level_number(model: str) -> int | None:
+    m = re.fullmatch(r"level-(\d+)", model)
+    return int(m.group(1)) if m else None
 
-    h = headline[headline["set"] == "all"]
-    models = list(dict.fromkeys(h["model"]))
-    plain = [m for m in models if m not in (COMBINED, COMBINED_BONFERRONI)]
-    plain = sorted(plain, key=lambda m: (m == "uniform", m))
-    cols = [*plain, *(m for m in (COMBINED, COMBINED_BONFERRONI) if m in models)]
-    names = {COMBINED: "level-k combined", COMBINED_BONFERRONI: "combined, Bonferroni"}
-    lines = [
-        "| n_limit | drivers | " + " | ".join(names.get(c, c) for c in cols) + " |",
-        "|---|---|" + "---|" * len(cols),
-    ]
-    drivers: dict[int, int] = {}
-    for lim, g in h.groupby("n_limit", sort=True):
-        g = g.set_index("model")
-        d = int(g["drivers"].max())
-        drivers[int(lim)] = d
-        cells = []
-        for c in cols:
-            if c not in g.index:
-                cells.append("–")
-                continue
-            cell = _num(g.loc[c, "mean_pct"])
-            if int(g.loc[c, "drivers"]) < d:
-                cell += f" ({int(g.loc[c, 'drivers']):,})"
-            cells.append(cell)
-        lines.append(f"| {int(lim)} | {d:,} | " + " | ".join(cells) + " |")
-    return "\n".join(lines), drivers
+
+def _pooled_ci(row: Any) -> str:
+    """``pooled % [ci_low, ci_high]`` of a headline row (the pooled % alone without an
+    interval, or in a headline.csv from before the intervals)."""
+    cell = _num(row["pooled_pct"])
+    lo, hi = float(row.get("ci_low", math.nan)), float(row.get("ci_high", math.nan))
+    if math.isfinite(lo) and math.isfinite(hi):
+        cell += f" [{lo:.1f}, {hi:.1f}]"
+    return cell
+
+
+NO_COMMON = "no common set"
+"""A headline cell of an n_limit without a state compared for every model."""
+NOT_COMPARED = "not compared"
+"""A headline cell of a model compared in no state at that n_limit."""
+
+
+def real_table(
+    headline: pd.DataFrame, models: Sequence[str] = (), alpha: float | None = None
+) -> tuple[str, dict[int, int]]:
+    """The README's real-data headline: Markdown, and the drivers per n_limit.
+
+    First each single level and uniform on the common set (the states compared for every
+    model, so all count the same states), per n_limit the common states, their drivers
+    and each model's pooled % with its interval (``headline.csv``, set ``common``); an
+    n_limit without a common set says so in its cells (and which models were compared in
+    no state there). Then, in a table of its own after the words that say why it is no
+    like-for-like comparison, the combined rows on the same states. ``models``: the
+    single models validated (the ones of ``headline`` are added), for naming those
+    compared nowhere; ``alpha``: the tests' alpha, to quote alpha/L. The drivers per
+    n_limit are those with a compared state for some model (set ``all``).
+    """
+    from trafficval.validate import COMBINED, COMBINED_BONFERRONI, display_name
+
+    combined = (COMBINED, COMBINED_BONFERRONI)
+    h = headline.assign(model=headline["model"].astype(str), set=headline["set"].astype(str))
+    names = list(dict.fromkeys([*map(str, models), *h["model"]]))
+
+    def order(m: str) -> tuple[int, int, str]:
+        k = _level_number(m)
+        return (0, k, m) if k is not None else (1 + (m == "uniform"), 0, m)
+
+    singles = sorted((m for m in names if m not in combined), key=order)
+    trained = sorted(k for m in singles if (k := _level_number(m)) is not None and k >= 1)
+    # with levels >= 1 validated there are combined rows (where a level was compared)
+    extra = [m for m in combined if m in names or trained]
+    limits = sorted(int(x) for x in h["n_limit"].unique())
+    drivers = {
+        lim: int(h[(h["n_limit"] == lim) & (h["set"] == "all")]["drivers"].max()) for lim in limits
+    }
+    head = ["n_limit", "common states", "drivers", *singles]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    more = ["| n_limit | " + " | ".join(display_name(m) for m in extra) + " |",
+            "|---|" + "---|" * len(extra)]  # fmt: skip
+    notes: dict[tuple[str, ...], list[int]] = {}  # models compared nowhere -> n_limits
+    for lim in limits:
+        common = h[(h["n_limit"] == lim) & (h["set"] == "common")].set_index("model")
+        seen = set(h[(h["n_limit"] == lim) & (h["set"] == "all")]["model"])
+        if common.empty:
+            never = [m for m in singles if m not in seen]
+            cells = ["none", "–", *(NOT_COMPARED if m in never else NO_COMMON for m in singles)]
+            more.append(f"| {lim} | " + " | ".join(NO_COMMON for _ in extra) + " |")
+            notes.setdefault(tuple(never), []).append(lim)
+        else:
+
+            def cell(m: str, c: pd.DataFrame = common, seen: set[str] = seen) -> str:
+                if m in c.index:
+                    return _pooled_ci(c.loc[m])
+                return "–" if m in seen else NOT_COMPARED
+
+            cells = [
+                f"{int(common['compared_states'].max()):,}",
+                f"{int(common['drivers'].max()):,}",
+                *map(cell, singles),
+            ]
+            more.append(f"| {lim} | " + " | ".join(map(cell, extra)) + " |")
+        lines.append(f"| {lim} | " + " | ".join(cells) + " |")
+    text = "\n".join(lines)
+    if notes:
+        said = []
+        for never, lims in notes.items():
+            which = ", ".join(map(str, lims[:-1])) + " and " if len(lims) > 1 else ""
+            said.append(
+                f"n_limit = {which}{lims[-1]} {'have' if len(lims) > 1 else 'has'} no common "
+                "set " + (f"({', '.join(never)} compared in no state)" if never else
+                          "(no state compared for every model)")
+            )  # fmt: skip
+        text += "\n\n" + _para(
+            "; ".join(said) + ": no like-for-like comparison there (each model's own states "
+            "differ; they are in the report's 'Headline tables')."
+        )
+    if extra:
+        n = len(trained)
+        if n:
+            if n == 1:
+                span = f"level {trained[0]}"
+            elif trained == list(range(trained[0], trained[-1] + 1)):
+                span = f"any of levels {trained[0]}–{trained[-1]}"
+            else:
+                span = "any of levels " + ", ".join(map(str, trained))
+            chances = f"{span} is not rejected there: one chance per level, {n} against"
+        else:
+            chances = "any level is not rejected there: one chance per level against"
+        a_txt = (
+            f"alpha/{n} = {alpha / n:.3g} instead of alpha = {alpha:g}"
+            if alpha is not None and n
+            else "alpha/L instead of alpha (L levels)"
+        )
+        text += "\n\n" + _para(
+            f"After the single levels, and not like for like: '{display_name(COMBINED)}' "
+            f"counts a state as modelled if {chances} uniform's one; "
+            f"'{display_name(COMBINED_BONFERRONI)}' tests each level at {a_txt}, and a "
+            "smaller alpha rejects less often: it is more lenient still, not a correction. "
+            "On the same common states as above:"
+        )
+        text += "\n\n" + "\n".join(more)
+    return text, drivers
 
 
 def realism_words(out: Path) -> str:
@@ -567,8 +658,17 @@ def real_block(work: Work) -> str:
     lanes = [int(x) for x in ingest.get("modelled_lanes", [])]
     lanes_txt = f"{min(lanes)}–{max(lanes)}" if lanes else "?"
     step_frames = int(ingest.get("step_frames", 10))
-    validate = work.meta(out / "results.parquet").get("config", {}).get("validate", {})
-    table, drivers = real_table(work.csv("real", "headline"))
+    from trafficval.report.verdict import uncertainty_settings
+
+    rmeta = work.meta(out / "results.parquet")
+    validate = rmeta.get("config", {}).get("validate", {})
+    u = uncertainty_settings(rmeta)
+    headline = work.csv("real", "headline")
+    alpha = validate.get("alpha")
+    table, drivers = real_table(
+        headline, [str(m["name"]) for m in rmeta.get("models", [])],
+        alpha=float(alpha) if alpha is not None else None,
+    )  # fmt: skip
     levels = [int(p["level"]) for p in work.policies("real")]
     missing = int(excluded.get("missing_frames", 0))
     last = max(drivers)
@@ -592,24 +692,37 @@ def real_block(work: Work) -> str:
         f"(the default `trafficval train`, {origin}, "
         "recorded and ingested like the data); "
         f"{str(validate.get('method', '?')).capitalize()} p-values, alpha = "
-        f"{validate.get('alpha', '?')}; mean per-driver percentage of compared states "
-        "successfully modelled (in brackets, where fewer than all: the drivers with a state "
-        "compared for that model; a level's state is compared only if its model is estimated "
-        f"from at least max(n_limit, {validate.get('min_model_visits', '?')}) recorded steps):"
+        f"{validate.get('alpha', '?')}. Each single level and uniform on the common set of "
+        "states, those compared for every model, so that all count the same states with one "
+        "test per state each (a level's state is compared only if its model is estimated "
+        f"from at least max(n_limit, {validate.get('min_model_visits', '?')}) recorded "
+        "steps): the drivers with a common state, and the pooled percentage of the common "
+        f"states successfully modelled with its {100 * u.ci:g}% interval from "
+        f"{u.n_boot:,} bootstrap resamples of the drivers (a driver's steps are dependent):"
     )
-    h1 = work.csv("real", "headline")
-    h1 = h1[(h1["set"] == "all") & (h1["n_limit"] == min(drivers))]
-    lv = h1[h1["model"].astype(str).str.startswith("level-")]["drivers"].astype(int)
     first_lim = min(drivers)
-    compared = _range(lv.tolist()) if len(lv) else "none"  # tiny models: maybe no level
+    h1 = headline[headline["n_limit"] == first_lim]
+    levels_1 = h1["model"].astype(str).str.startswith("level-")
+    lv = h1[(h1["set"] == "all") & levels_1]["drivers"].astype(int)
+    common = h1[h1["set"] == "common"]["drivers"]
+    if len(lv):
+        compared = (
+            f"And only {_range(lv.tolist())} of the {drivers[first_lim]:,} drivers have a "
+            f"state compared with a given level at n_limit = {first_lim}, and "
+            + (f"{int(common.max()):,} one compared for every model (the common set)"
+               if len(common) else "none has one compared for every model (no common set)")
+        )  # fmt: skip
+    else:  # tiny models: maybe no level compared anywhere
+        compared = (
+            f"And none of the {drivers[first_lim]:,} drivers has a state compared with any "
+            f"level at n_limit = {first_lim}"
+        )
     after = _para(
         "With a handful of steps in a state, almost no action distribution can be rejected "
         f"(n_limit = 1), and the {drivers[last]:,} drivers with a state visited "
-        f"{_ordinal_words(last)} are far too few to rank the models. And only "
-        f"{compared} of the {drivers[first_lim]:,} drivers have a state compared "
-        f"with a given level at n_limit = {first_lim}: the observable models are estimated "
-        f"from simulated traffic that does not yet look like US-101's ({realism_words(out)}), "
-        "so many real states are rare or absent in it."
+        f"{_ordinal_words(last)} are far too few to rank the models. {compared}: the "
+        "observable models are estimated from simulated traffic that does not yet look like "
+        f"US-101's ({realism_words(out)}), so many real states are rare or absent in it."
     )
     return f"{first}\n\n{table}\n\n{after}\n\n{_stamp(work, 'real')}"
 

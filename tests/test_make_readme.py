@@ -10,6 +10,7 @@ it with ``--from`` and parse the numbers back against the tables the runs wrote.
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import json
 import re
 import sys
@@ -57,6 +58,90 @@ def _seconds(s: str) -> int:
     return 60 * int(m.group(1) or 0) + int(m.group(2))
 
 
+def _tables(text: str) -> list[tuple[list[str], list[list[str]]]]:
+    """The Markdown tables of ``text`` in order: (header cells, rows of cells)."""
+    out, lines = [], text.splitlines()
+    for i, line in enumerate(lines):
+        if line.startswith("|") and (i == 0 or not lines[i - 1].startswith("|")):
+            block = list(itertools.takewhile(lambda r: r.startswith("|"), lines[i:]))
+            cells = [[c.strip() for c in r.strip().strip("|").split("|")] for r in block]
+            assert set("".join(cells[1])) == {"-"}, block  # the separator row
+            out.append((cells[0], cells[2:]))
+    return out
+
+
+def _cell(row: pd.Series) -> str:
+    """A headline row as the README shows it: pooled % [ci_low, ci_high]."""
+    cell = f"{row['pooled_pct']:.1f}"
+    if pd.notna(row["ci_low"]) and pd.notna(row["ci_high"]):
+        cell += f" [{row['ci_low']:.1f}, {row['ci_high']:.1f}]"
+    return cell
+
+
+COMBINED_NAMES = ["combined (any level)", "combined (any level at alpha/L, more lenient)"]
+
+
+def _check_real_table(text: str, head: pd.DataFrame) -> list[list[str]]:
+    """The README's headline tables against ``headline.csv``: the single levels and uniform
+    on the common set first, then the combined rows in a table of their own after the
+    words that say why; returns the first table's rows."""
+    from trafficval.validate import COMBINED, COMBINED_BONFERRONI
+
+    head = head.assign(model=head["model"].astype(str))
+    (header, rows), (c_header, c_rows) = _tables(text)
+    assert header[:3] == ["n_limit", "common states", "drivers"]
+    singles = header[3:]
+    # the order: the levels by number, uniform, then (the second table) combined
+    levels = [m for m in singles if m.startswith("level-")]
+    assert singles == [*levels, "uniform"]
+    assert levels == sorted(levels, key=lambda m: int(m.split("-")[1]))
+    assert set(head["model"]) - {COMBINED, COMBINED_BONFERRONI} <= set(singles)
+    assert c_header == ["n_limit", *COMBINED_NAMES]
+    combined = [COMBINED, COMBINED_BONFERRONI]
+    lines = text.splitlines()
+    first = lines.index("| " + " | ".join(header) + " |")
+    second = lines.index("| " + " | ".join(c_header) + " |")
+    assert not any(r.startswith("|") for r in lines[first + len(rows) + 2 : second])
+    words = " ".join(" ".join(lines[first + len(rows) + 2 : second]).split())
+    assert "one chance per level" in words and "against uniform's one" in words
+    assert "more lenient still, not a correction" in words
+    limits = sorted(int(x) for x in head["n_limit"].unique())
+    assert [int(r[0]) for r in rows] == limits == [int(r[0]) for r in c_rows]
+    pattern = r"n_limit = ([\d, and]+?) (?:has|have) no common set \(([^)]*)\)"
+    said = {  # n_limit -> why it has no common set, as the words after the table say
+        int(n): m.group(2)
+        for m in re.finditer(pattern, " ".join(text.split()))
+        for n in re.findall(r"\d+", m.group(1))
+    }
+    for row, c_row in zip(rows, c_rows, strict=True):
+        lim = int(row[0])
+        common = head[(head["n_limit"] == lim) & (head["set"] == "common")].set_index("model")
+        if common.empty:  # no state compared for every model: said, no number
+            assert row[1:3] == ["none", "–"], row
+            compared = set(head[(head["n_limit"] == lim) & (head["set"] == "all")]["model"])
+            for model, cell in zip(singles, row[3:], strict=True):
+                assert cell == ("no common set" if model in compared else "not compared")
+            assert c_row[1:] == ["no common set"] * 2
+            never = [m for m in singles if m not in compared]
+            why = f"{', '.join(never)} compared in no state" if never else "no state compared"
+            assert said.get(lim, "").startswith(why), (lim, said)
+            continue
+        # the common set: every model on the same states and drivers
+        assert lim not in said, (lim, said)
+        assert common["compared_states"].nunique() == 1 and common["drivers"].nunique() == 1
+        assert _int(row[1]) == common["compared_states"].iloc[0]
+        assert _int(row[2]) == common["drivers"].iloc[0]
+        compared = set(head[(head["n_limit"] == lim) & (head["set"] == "all")]["model"])
+        for model, cell in zip(singles, row[3:], strict=True):
+            if model not in compared:  # validated, compared in no state here
+                assert cell == "not compared", (lim, model)
+                continue
+            assert cell == _cell(common.loc[model]), (lim, model)
+        for model, cell in zip(combined, c_row[1:], strict=True):
+            assert cell == _cell(common.loc[model]), (lim, model)
+    return rows
+
+
 # ----------------------------------------------------------------------------- fast
 
 
@@ -100,6 +185,66 @@ def test_summary_rows_are_read_from_the_printed_summary() -> None:
     rows = mr._summary_rows(printed)
     assert rows["policies"] == "reused (same settings, seed and version)"
     assert rows["train time"] == "0.5 s" and rows["data"] == "synthetic-us101.txt (SYNTHETIC)"
+
+
+def _headline(rows: list[tuple[int, str, str, int, int, float, float, float]]) -> pd.DataFrame:
+    """A headline.csv of (n_limit, set, model, drivers, states, pooled %, ci_low, ci_high)."""
+    h = pd.DataFrame(rows, columns=["n_limit", "set", "model", "drivers", "compared_states",
+                                    "pooled_pct", "ci_low", "ci_high"])  # fmt: skip
+    h["modelled_states"] = (h["compared_states"] * h["pooled_pct"] / 100).round().astype(int)
+    h["mean_pct"] = h["median_pct"] = h["pooled_pct"]
+    h["diff_uniform_pp"] = h["diff_low"] = h["diff_high"] = float("nan")
+    return h
+
+
+def test_real_table_leads_with_the_levels_and_uniform_on_the_common_set() -> None:
+    nan = float("nan")
+    singles = ["level-0", "level-1", "level-2", "level-3", "level-10", "uniform"]
+    models = [*singles[::-1], "combined_bonferroni", "combined"]  # any order in the CSV
+    rows = []
+    for i, m in enumerate(models):
+        rows += [
+            (1, "all", m, 400 + i, 900 + i, 80.0 + i, 78.0 + i, 82.0 + i),
+            (1, "common", m, 150, 321, 70.25 + i, 65.04 + i, 75.55 + i),
+            (3, "common", m, 12, 20, 50.0 + i, nan, nan),  # no interval: the % alone
+            (3, "all", m, 30, 40, 60.0, 55.0, 65.0),
+        ]
+        if m != "level-0":  # n_limit 5: level-0 compared in no state, so no common set
+            rows.append((5, "all", m, 3, 4, 50.0, 0.0, 100.0))
+    head = _headline(rows)
+    text, drivers = mr.real_table(head, [*singles, "level-4"], alpha=0.05)
+    assert drivers == {1: 407, 3: 30, 5: 3}  # drivers with a compared state for some model
+    (header, table), (c_header, c_table) = _tables(text)
+    # the levels (by number; level-4 validated but compared nowhere), uniform; then combined
+    assert header == ["n_limit", "common states", "drivers", "level-0", "level-1", "level-2",
+                      "level-3", "level-4", "level-10", "uniform"]  # fmt: skip
+    assert c_header == ["n_limit", *COMBINED_NAMES]
+    assert table[0] == ["1", "321", "150", "75.2 [70.0, 80.5]", "74.2 [69.0, 79.5]",
+                        "73.2 [68.0, 78.5]", "72.2 [67.0, 77.5]", "not compared",
+                        "71.2 [66.0, 76.5]", "70.2 [65.0, 75.5]"]  # fmt: skip
+    assert table[1][:4] == ["3", "20", "12", "55.0"] and table[1][-1] == "50.0"
+    assert table[2] == ["5", "none", "–", "not compared", *["no common set"] * 3,
+                        "not compared", "no common set", "no common set"]  # fmt: skip
+    assert c_table == [["1", "77.2 [72.0, 82.5]", "76.2 [71.0, 81.5]"],
+                       ["3", "57.0", "56.0"], ["5", "no common set", "no common set"]]  # fmt: skip
+    flat = " ".join(text.split())
+    assert "n_limit = 5 has no common set (level-0, level-4 compared in no state)" in flat
+    # n_limits without a common set for the same reason are said once
+    three = head[head["set"] == "all"]  # no common set at n_limit 1 and 3 either
+    flat_3 = " ".join(mr.real_table(three, singles)[0].split())
+    assert "n_limit = 1 and 3 have no common set (no state compared for every model)" in flat_3
+    assert "n_limit = 5 has no common set (level-0 compared in no state)" in flat_3
+    _check_real_table(mr.real_table(three, singles)[0], three)
+    # the words between the tables: the extra chances, and the alpha/L variant for what it is
+    assert flat.index("| 5 | none") < flat.index("| n_limit | combined")
+    assert flat.index("| 5 | none") < flat.index("any of levels 1, 2, 3, 4, 10 is not rejected")
+    assert flat.index("one chance per level, 5 against uniform's one") < flat.index(
+        "| n_limit | combined"
+    )
+    assert "at alpha/5 = 0.01 instead of alpha = 0.05" in flat
+    assert "more lenient still, not a correction" in flat
+    assert "Bonferroni" not in text and "level-k combined" not in text
+    _check_real_table(text, head)  # the checker of the slow test agrees
 
 
 # ----------------------------------------------------------------------------- slow
@@ -211,30 +356,8 @@ def test_real_block_has_the_headline_table_and_the_ingest_counts(
     _, _, after = rendered
     block = _block(after, "real")
     head = pd.read_csv(work / "reports" / "us101" / "headline.csv")
-    head = head[head["set"] == "all"].set_index(["n_limit", "model"])
-    rows = [r for r in block.splitlines() if re.match(r"\| \d", r)]
-    header = next(r for r in block.splitlines() if r.startswith("| n_limit"))
-    names = {"level-k combined": "combined", "combined, Bonferroni": "combined_bonferroni"}
-    models = [names.get(c.strip(), c.strip()) for c in header.strip("|").split("|")[2:]]
-    # the levels (those with a compared state: the tiny models reach few), then uniform
-    levels = sorted(
-        m for m in head.index.get_level_values("model").unique() if m.startswith("level-")
-    )
-    assert models[: len(levels) + 1] == [*levels, "uniform"]
-    assert [int(r.split("|")[1]) for r in rows] == [1, 3, 5]
-    for row in rows:
-        cells = [c.strip() for c in row.strip("|").split("|")]
-        lim, drivers = int(cells[0]), _int(cells[1])
-        assert drivers == head.loc[lim]["drivers"].max()
-        for model, cell in zip(models, cells[2:], strict=True):
-            if cell == "–":  # no state compared for the model at this n_limit
-                assert (lim, model) not in head.index
-                continue
-            m = re.fullmatch(r"(\d+\.\d)(?: \(([\d,]+)\))?", cell)
-            assert m, cell
-            expected = head.loc[(lim, model)]
-            assert m.group(1) == f"{expected['mean_pct']:.1f}"
-            assert (_int(m.group(2)) if m.group(2) else drivers) == expected["drivers"]
+    rows = _check_real_table(block, head)
+    assert [int(r[0]) for r in rows] == [1, 3, 5]
     summary = read_parquet_metadata(work / "reports" / "us101" / "steps.parquet")["summary"]
     text = " ".join(block.split())
     m = re.search(
@@ -253,7 +376,8 @@ def test_real_block_has_the_headline_table_and_the_ingest_counts(
         summary["excluded"]["partial_first"], summary["excluded"]["partial_last"],
         summary["excluded"]["off_mainline"], summary["excluded"]["censored_edge"],
     ]  # fmt: skip
-    assert f"the {_int(rows[-1].split('|')[2]):,} drivers with a state visited five" in text
+    five = head[(head["n_limit"] == 5) & (head["set"] == "all")]["drivers"].max()
+    assert f"the {five:,} drivers with a state visited five" in text
 
 
 @pytest.mark.slow
