@@ -43,7 +43,8 @@ def tiny(**train: Any) -> Config:
     values = {
         "train": {**TINY_TRAIN, **train},
         "sim": TINY_SIM,
-        "spaces": {"lane_position": False},
+        "spaces": {"lane_position": False, "own_speed": False},
+        "learner": {"prior_level0": 0.0},  # the method's uniform start, which the tests check
     }
     return load_config(values=values)[0]
 
@@ -344,7 +345,11 @@ def test_learning_beats_the_uniform_policy_against_level0() -> None:
             "n_envs": 4,
             "learners_per_env": 8,
         },
-        "spaces": {"lane_position": False},
+        # the method as published: the paper's state, the uniform start, the speed term
+        # of the docstring's arithmetic (w_speed 16 adds noise to the per-ring means)
+        "spaces": {"lane_position": False, "own_speed": False},
+        "learner": {"prior_level0": 0.0},
+        "reward": {"w_speed": 4.0},
     }
     config = load_config(values=values)[0]
     policy = lk.train_level(1, {}, config).policy

@@ -76,7 +76,7 @@ def test_ties_are_documented() -> None:
 
 
 def test_beyond_sight_range_is_far_and_distancing() -> None:
-    cfg = SpacesConfig()
+    cfg = SpacesConfig(own_speed=False)
     nb = scene([(0, 2, 0.0, 30.0), (0, 2, 46.0, 10.0), (0, 1, 44.0, 10.0)])
     d, m, _, _ = observe(nb.gap_m, nb.closing_mps, np.array([2, 2, 1]), cfg)
     assert nb.index[0, F] == 1  # it is found, but it cannot be seen

@@ -322,7 +322,7 @@ def test_sorted_rows_give_the_shared_neighbour_search_results() -> None:
     obs = sim.set_state(y, v, ln)
     g = np.repeat(np.arange(4), 125)
     nb = find_neighbours(g, ln.ravel(), y.ravel(), v.ravel(), ring_length_m=L)
-    d, m, _, st = observe(nb.gap_m, nb.closing_mps, ln.ravel(), SP)
+    d, m, _, st = observe(nb.gap_m, nb.closing_mps, ln.ravel(), SP, speed_mps=v.ravel())
     np.testing.assert_array_equal(obs.states.ravel(), st)
     np.testing.assert_array_equal(obs.distance.reshape(-1, 5), d)
     np.testing.assert_array_equal(obs.motion.reshape(-1, 5), m)

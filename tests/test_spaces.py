@@ -24,12 +24,12 @@ from trafficval.spaces import (
     own_speed_class,
 )
 
-CFG = SpacesConfig()
+CFG = SpacesConfig(own_speed=False)  # the paper's state (the own-speed tests set it)
 
 
 @pytest.mark.parametrize("lane_pos, size", [(True, 177_147), (False, 59_049)])
 def test_decode_encode_is_identity_over_the_whole_space(lane_pos: bool, size: int) -> None:
-    space = StateSpace(SpacesConfig(lane_position=lane_pos))
+    space = StateSpace(SpacesConfig(lane_position=lane_pos, own_speed=False))
     assert space.size == size
     ids = np.arange(space.size)
     d, m, lp = space.decode(ids)
@@ -113,7 +113,8 @@ def test_distance_class_boundaries() -> None:
 
 
 def test_motion_class_boundaries_and_invisible_neighbours() -> None:
-    authors = SpacesConfig(stable_mps=0.1)  # the paper's band: the boundaries at 0.1 m/s
+    # the paper's band: the boundaries at 0.1 m/s
+    authors = SpacesConfig(stable_mps=0.1, own_speed=False)
     c = np.array([0.2, 0.1, 0.0, -0.1, -0.11, 5.0, np.nan])
     gap = np.array([5.0, 5.0, 5.0, 5.0, 5.0, 50.0, np.nan])
     # beyond sight (50 m) or absent: distancing, like an absent vehicle
