@@ -444,7 +444,6 @@ def test_prior_level0_mixes_the_rule_into_the_start() -> None:
 
     sp = SpacesConfig()
     legal = legal_actions(sp)
-    assert Config().learner.prior_level0 == 0.5  # the default
     method = Config(learner=LearnerConfig(prior_level0=0.0))
     assert initial_policy(method, legal) is None  # the method's uniform start
     cfg = Config(learner=LearnerConfig(prior_level0=0.5))

@@ -73,7 +73,7 @@ class SpacesConfig:
     maintain_mps2: float = 0.25
     hard_mps2: float = 3.0
     lane_position: bool = True
-    own_speed: bool = True
+    own_speed: bool = False
     slow_mps: float = 8.0
     fast_mps: float = 16.0
     n_lanes: int = 5
@@ -161,7 +161,7 @@ class RewardConfig:
     depart from the authors' weights: defaults.toml, [reward]."""
 
     w_collision: float = 1000.0
-    w_speed: float = 16.0
+    w_speed: float = 4.0
     w_distance: float = 1.0
     w_effort: float = 10.0
     desired_speed_mps: float = 20.0  # 0: S against the traffic's mean speed (the paper's)
@@ -247,7 +247,7 @@ class LearnerConfig:
         share the greedy mass equally. Relative above 1 so that the tolerance stays meaningful
         for large rewards (the collision weight is 1000); tiny, so that only numerically equal
         values (e.g. never-tried actions, Q exactly 0) tie. Must be ≥ 0 and finite.
-    prior_level0 : float, default 0.5
+    prior_level0 : float, default 0.0
         Share w in [0, 1) of the level-0 rule in the initial policy,
         π_0(·|s) = (1 − w) · uniform + w · level-0(s), instead of the method's uniform start
         (w = 0). Not part of the method as published. The uniform start drifts a learner to
@@ -273,7 +273,7 @@ class LearnerConfig:
     gamma_tau_steps: float = 10_000.0
     epsilon: float = 0.02
     tie_tolerance: float = 1e-12
-    prior_level0: float = 0.5
+    prior_level0: float = 0.0
 
     def __post_init__(self) -> None:
         w = self.prior_level0
