@@ -577,3 +577,26 @@ def test_sf_validation(d: Any, n: Any, pmf: Any, match: str) -> None:
 
 def test_docstring_examples() -> None:
     assert doctest.testmod(ks_module).failed == 0
+
+
+def test_row_blocks_on_threads_give_the_one_thread_values_to_the_bit(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The compiled chain runs row blocks on numba's thread count: the same p-values."""
+    import numba
+
+    import trafficval.stats as st
+
+    if numba.get_num_threads() < 2:
+        pytest.skip("one numba thread: the blocks run in one call")
+    rng = np.random.default_rng(3)
+    p = rng.dirichlet(np.ones(7), 12_000)
+    c = np.array(
+        [rng.multinomial(m, q) for m, q in zip(rng.integers(1, 300, 12_000), p, strict=True)]
+    )
+    monkeypatch.setattr(st, "_ROWS_PER_THREAD", 2_000)  # 2 threads here (numba's default: cores)
+    threaded = [st.discrete_ks_batch(c, p, method=m).pvalue for m in ("exact", "conover")]
+    monkeypatch.setattr(st, "_ROWS_PER_THREAD", 10**9)  # one call
+    single = [st.discrete_ks_batch(c, p, method=m).pvalue for m in ("exact", "conover")]
+    for a, b in zip(threaded, single, strict=True):
+        np.testing.assert_array_equal(a, b)

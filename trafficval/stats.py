@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -133,7 +134,8 @@ def discrete_ks(
     adds, with memory bounded by chunking, so ``n = 10,000`` takes a fraction of a
     second.  Rows with ``n <= 1000`` run the same recursion compiled, one row at a time
     and without padding (``_chain_exit``; about 3.5x the vectorised rate for the exact value
-    and 5x for Conover's on the validation-like workload of ``benchmarks/stats_rate.py``).
+    and 5x for Conover's on the validation-like workload of ``benchmarks/stats_rate.py``),
+    in row blocks on ``numba.get_num_threads()`` threads.
     p-values below about 1e-300 underflow to 0.
 
     The statistic uses the pmf as given, the null distribution its normalised version.
@@ -403,7 +405,7 @@ def _tail_prob(
         pm = np.ascontiguousarray(np.where(rev, pmf[i, ::-1], pmf[i]))
         lo_i = np.where(rev, -1, lo[i])
         hi_i = np.where(rev, nc[i] - lo[i, ::-1], hi[i])
-        res[i] = _chain_exit(n[i], pm, lo_i, hi_i)
+        res[i] = _chain_exit_rows(n[i], pm, np.ascontiguousarray(lo_i), np.ascontiguousarray(hi_i))
     one = (upper != lower) & ~small
     if one.any():
         # A lower boundary is the upper one of the reversed categories (m -> n - m).
@@ -526,6 +528,32 @@ def _convolve(
         for m in range(m0, m1 + 1):
             acc += f[m] * kern[j - m]
         g[j] = acc
+
+
+#: Rows per thread below which :func:`_chain_exit_rows` stays on one thread.
+_ROWS_PER_THREAD = 5000
+
+
+def _chain_exit_rows(
+    n: NDArray[np.int64],
+    pmf: NDArray[np.float64],
+    lo: NDArray[np.int64],
+    hi: NDArray[np.int64],
+) -> NDArray[np.float64]:
+    """:func:`_chain_exit` over row blocks on ``numba.get_num_threads()`` threads.
+
+    The kernel releases the GIL and every row is computed alone, so the blocks give the
+    same values to the bit as one call. The thread count is numba's, which
+    ``trafficval calibrate`` sets to a trial's CPU share.
+    """
+    threads = min(nb.get_num_threads(), n.size // _ROWS_PER_THREAD)
+    if threads <= 1:
+        return _chain_exit(n, pmf, lo, hi)
+    cuts = np.linspace(0, n.size, threads + 1).astype(np.int64)
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        parts = list(pool.map(lambda a, b: _chain_exit(n[a:b], pmf[a:b], lo[a:b], hi[a:b]),
+                              cuts[:-1], cuts[1:]))  # fmt: skip
+    return np.concatenate(parts)
 
 
 @nb.njit(cache=True, nogil=True)
