@@ -580,22 +580,29 @@ def test_docstring_examples() -> None:
 
 
 def test_row_blocks_on_threads_give_the_one_thread_values_to_the_bit(
-    monkeypatch: pytest.MonkeyPatch,
+    monkeypatch: pytest.MonkeyPatch, request: pytest.FixtureRequest
 ) -> None:
     """The compiled chain runs row blocks on numba's thread count: the same p-values."""
     import numba
 
     import trafficval.stats as st
 
-    if numba.get_num_threads() < 2:
-        pytest.skip("one numba thread: the blocks run in one call")
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("one core: numba has one thread, the blocks run in one call")
+    before = numba.get_num_threads()  # an in-process calibration trial may have set 1
+    numba.set_num_threads(2)
+    request.addfinalizer(lambda: numba.set_num_threads(before))
     rng = np.random.default_rng(3)
     p = rng.dirichlet(np.ones(7), 12_000)
     c = np.array(
         [rng.multinomial(m, q) for m, q in zip(rng.integers(1, 300, 12_000), p, strict=True)]
     )
-    monkeypatch.setattr(st, "_ROWS_PER_THREAD", 2_000)  # 2 threads here (numba's default: cores)
+    calls: list[int] = []
+    kernel = st._chain_exit
+    monkeypatch.setattr(st, "_chain_exit", lambda n, *a: calls.append(n.size) or kernel(n, *a))
+    monkeypatch.setattr(st, "_ROWS_PER_THREAD", 2_000)  # 2 threads: two blocks per call
     threaded = [st.discrete_ks_batch(c, p, method=m).pvalue for m in ("exact", "conover")]
+    assert len(calls) == 4  # each of the two batches in two blocks
     monkeypatch.setattr(st, "_ROWS_PER_THREAD", 10**9)  # one call
     single = [st.discrete_ks_batch(c, p, method=m).pvalue for m in ("exact", "conover")]
     for a, b in zip(threaded, single, strict=True):
