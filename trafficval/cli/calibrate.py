@@ -10,23 +10,12 @@ from trafficval.cli.common import (
     EXIT_OK,
     HelpFormatter,
     add_config_arguments,
+    positive_int,
     print_summary,
     resolve_config,
     run_guarded,
     seed_arg,
 )
-
-
-def _positive_int(text: str) -> int:
-    """An argparse type: a whole number >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text}")
-    return value
-
 
 EPILOG = """\
 examples:
@@ -65,11 +54,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", nargs="+", required=True, metavar="FILE", help="NGSIM files")
     p.add_argument("--out", required=True, metavar="DIR", help="the search's folder")
     p.add_argument(
-        "--budget", type=_positive_int, default=None, metavar="N",
+        "--budget", type=positive_int, default=None, metavar="N",
         help="trials in all, over every run in DIR (default calibrate.budget, 100)",
     )  # fmt: skip
     p.add_argument(
-        "--workers", type=_positive_int, default=None, metavar="W",
+        "--workers", type=positive_int, default=None, metavar="W",
         help="CPUs of the local Ray (default: all cores); trials run on W // "
         "calibrate.cpus_per_trial of them at once",
     )  # fmt: skip

@@ -82,6 +82,17 @@ def run_guarded(func: Callable[[], int], *, known: tuple[type[BaseException], ..
         return EXIT_INTERRUPTED
 
 
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1 (a count: trials, workers, seeds)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text}")
+    return value
+
+
 def seed_arg(text: str) -> int:
     """An argparse type: a seed is a non-negative integer below 2^63 (numpy's SeedSequence)."""
     try:

@@ -11,6 +11,7 @@ from trafficval.cli.common import (
     EXIT_OK,
     HelpFormatter,
     add_config_arguments,
+    positive_int,
     print_summary,
     resolve_config,
     run_guarded,
@@ -29,16 +30,6 @@ examples:
   trafficval run --data us101-*.csv --set validate.models=chosen
         # against the policy tables (the paper's literal procedure)
 """
-
-
-def _count(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {n}")
-    return n
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -63,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, metavar="reports/NAME",
                    help="report folder (default reports/us101, or reports/demo)")  # fmt: skip
     p.add_argument("--seed", type=seed_arg, default=None, help="seed (default: train.seed)")
-    p.add_argument("--seeds", type=_count, default=1, metavar="N",
+    p.add_argument("--seeds", type=positive_int, default=1, metavar="N",
                    help="train N training seeds (train.seed + i * uncertainty.seed_stride), "
                    "validate against each and report the spread of the headline across them "
                    "(seeds.csv); the other sections use the first seed")  # fmt: skip
