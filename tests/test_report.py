@@ -14,7 +14,14 @@ import numpy as np
 import pandas as pd
 import pytest
 from PIL import Image
-from support.validation import SPACES, make_policy, onehot, write_policies, write_step_file
+from support.validation import (
+    SPACES,
+    make_policy,
+    onehot,
+    report_rows,
+    write_policies,
+    write_step_file,
+)
 
 from trafficval.cli.report import main as report_main
 from trafficval.cli.validate import main as validate_main
@@ -32,23 +39,10 @@ PICTURES = ("paper_figure", "states_compared", "pvalues", "top_state_actions", "
 N_FIGURES = 3 * len(PER_LIMIT) + len(DATA_FIGURES) + len(POPULATION_FIGURES) + len(PICTURES)
 
 
-def _rows(n_drivers: int = 40, seed: int = 3) -> list[tuple[int, int, int]]:
-    """Drivers over 12 states with 1-9 steps each; actions near level-1's choice."""
-    rng = np.random.default_rng(seed)
-    rows = []
-    for v in range(1, n_drivers + 1):
-        for s in rng.choice(12, size=6, replace=False):
-            k = int(rng.integers(1, 10))
-            best = int(s + 1) % 3  # level-1 and level-2 favour action state % 3
-            acts = np.where(rng.random(k) < 0.8, best, rng.integers(0, 7, k))
-            rows += [(v, int(s) + 1, int(a)) for a in acts]
-    return rows
-
-
 @pytest.fixture(scope="module")
 def results(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     d = tmp_path_factory.mktemp("report")
-    steps = write_step_file(d / "steps.parquet", _rows())
+    steps = write_step_file(d / "steps.parquet", report_rows())
     states = range(1, 13)
     pols = [
         make_policy(
@@ -355,7 +349,8 @@ def test_every_figure_in_every_format(results: tuple[Path, Path], tmp_path: Path
                          sections=[paper_section, per_n_limit])  # fmt: skip
     stems = ["paper_figure", *(f"{k}_n1" for k in PER_LIMIT)]
     assert sorted(p.name for p in files.figures) == sorted(
-        f"{s}.{ext}" for s in stems for ext in ("png", "svg", "pdf"))
+        f"{s}.{ext}" for s in stems for ext in ("png", "svg", "pdf")
+    )
     for stem in stems:
         assert (tmp_path / "r" / f"{stem}.png").read_bytes().startswith(PNG_MAGIC)
         pdf = (tmp_path / "r" / f"{stem}.pdf").read_bytes()

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from support.validation import make_policy, onehot, write_policies, write_step_file
+from support.validation import make_policy, onehot, report_rows, write_policies, write_step_file
 
 from trafficval.cli.validate import main as validate_main
 from trafficval.dataset import read_steps
@@ -18,22 +18,10 @@ from trafficval.report import verdict as rh
 from trafficval.validate import read_results
 
 
-def _rows(n_drivers: int = 40, seed: int = 3) -> list[tuple[int, int, int]]:
-    rng = np.random.default_rng(seed)
-    rows = []
-    for v in range(1, n_drivers + 1):
-        for s in rng.choice(12, size=6, replace=False):
-            k = int(rng.integers(1, 10))
-            best = int(s + 1) % 3
-            acts = np.where(rng.random(k) < 0.8, best, rng.integers(0, 7, k))
-            rows += [(v, int(s) + 1, int(a)) for a in acts]
-    return rows
-
-
 @pytest.fixture(scope="module")
 def report(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, pd.DataFrame, dict]:
     d = tmp_path_factory.mktemp("headline")
-    steps = write_step_file(d / "steps.parquet", _rows())
+    steps = write_step_file(d / "steps.parquet", report_rows())
     states = range(1, 13)
     pols = [
         make_policy(1, {s: [0.8 if a == s % 3 else 0.2 / 6 for a in range(7)] for s in states},

@@ -70,6 +70,23 @@ def steps_metadata(spaces: SpacesConfig = SPACES) -> dict[str, Any]:
     )
 
 
+def report_rows(n_drivers: int = 40, seed: int = 3) -> list[tuple[int, int, int]]:
+    """Drivers over 12 states with 1-9 steps each; actions near level-1's choice.
+
+    ``(vehicle_id, state, action)`` rows for :func:`write_step_file`: the report tests'
+    data (level-1 and level-2 favour action ``state % 3``).
+    """
+    rng = np.random.default_rng(seed)
+    rows = []
+    for v in range(1, n_drivers + 1):
+        for s in rng.choice(12, size=6, replace=False):
+            k = int(rng.integers(1, 10))
+            best = int(s + 1) % 3  # level-1 and level-2 favour action state % 3
+            acts = np.where(rng.random(k) < 0.8, best, rng.integers(0, 7, k))
+            rows += [(v, int(s) + 1, int(a)) for a in acts]
+    return rows
+
+
 def write_step_file(path: Path, rows: Sequence[tuple[int, int, int]], **kw: Any) -> Path:
     write_steps(make_steps(rows, **kw), steps_metadata(kw.get("spaces", SPACES)), path)
     return path
