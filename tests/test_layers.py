@@ -49,6 +49,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     (
         "trafficval.rl.kernels",
         "trafficval.rl.jaakkola",
+        "trafficval.rl.backoff",
         "trafficval.rl.diagnostics",
         "trafficval.rl.episode",
         "trafficval.rl.levelk",

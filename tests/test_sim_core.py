@@ -12,6 +12,7 @@ import pytest
 from trafficval.config import (
     PAPER_LEVEL0_RULE,
     QUEUE_LEVEL0_RULE,
+    SPEED_LEVEL0_RULE,
     RewardConfig,
     SimConfig,
     SpacesConfig,
@@ -433,9 +434,39 @@ def test_the_queue_rule_differs_from_the_papers_in_one_class(tmp_path) -> None: 
     assert load_policy(path).spaces.level0_rule == PAPER_LEVEL0_RULE
 
 
+def test_the_speed_rule_conditions_on_the_own_speed_class() -> None:
+    """27 actions: one 9-action rule per own-speed class, medium is the paper's."""
+    sp = SpacesConfig(own_speed=True, level0_rule=SPEED_LEVEL0_RULE)
+    space = StateSpace(sp)
+    s = np.arange(space.size)
+    d, m, _ = space.decode(s)
+    speed = space.decode_speed(s)
+    acts = level0_actions(s, sp)
+    front = d[:, Slot.FRONT] * 3 + m[:, Slot.FRONT]
+    for k in range(3):  # slow, medium, fast
+        want = np.array([Action[a.upper()] for a in SPEED_LEVEL0_RULE[9 * k : 9 * k + 9]])
+        np.testing.assert_array_equal(acts[speed == k], want[front[speed == k]])
+    medium = speed == 1
+    paper = np.array([LEVEL0_EXPECTED[(Distance(a // 3), Motion(a % 3))] for a in range(9)])
+    np.testing.assert_array_equal(acts[medium], paper[front[medium]])
+    # slow on a nominal, stable gap closes it; fast on a free road cruises
+    stable_nominal = (d[:, Slot.FRONT] == Distance.NOMINAL) & (m[:, Slot.FRONT] == Motion.STABLE)
+    assert np.all(acts[stable_nominal & (speed == 0)] == Action.ACCELERATE)
+    assert np.all(acts[(d[:, Slot.FRONT] == Distance.FAR) & (speed == 2)] == Action.MAINTAIN)
+    np.testing.assert_array_equal(level0_probs(sp).argmax(axis=1), acts)
+    with pytest.raises(ValueError, match="needs the own-speed classes"):
+        level0_rule(0, 0, SPEED_LEVEL0_RULE)
+    # by name in a settings file or override
+    cfg, _ = load_config(overrides=["spaces.own_speed=true", "spaces.level0_rule=speed"])
+    assert cfg.spaces == sp
+    with pytest.raises(ValueError, match=r"unknown rule 'idm'.*'paper', 'queue', 'speed'"):
+        load_config(overrides=["spaces.level0_rule=idm"])
+
+
 @pytest.mark.parametrize(
     ("rule", "message"),
     [(PAPER_LEVEL0_RULE[:8], "needs 9 actions"),
+     (SPEED_LEVEL0_RULE, "spaces.own_speed is false"),
      (("move_left", *PAPER_LEVEL0_RULE[1:]), r"unknown action\(s\) \['move_left'\]"),
      (("brake", *PAPER_LEVEL0_RULE[1:]), "unknown action")],
 )  # fmt: skip

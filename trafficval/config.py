@@ -61,6 +61,35 @@ QUEUE_LEVEL0_RULE: tuple[str, ...] = (*PAPER_LEVEL0_RULE[:2], "accelerate", *PAP
 
 A lever of issue 14, not the default: see ``spaces.level0_rule`` in defaults.toml."""
 
+SPEED_LEVEL0_RULE: tuple[str, ...] = (
+    # slow (< spaces.slow_mps): the desired gap is short, any room is taken
+    "decelerate", "maintain", "accelerate",  # close: approaching, stable, distancing
+    "maintain", "accelerate", "accelerate",  # nominal
+    "accelerate", "accelerate", "accelerate",  # far
+    *PAPER_LEVEL0_RULE,  # medium: the paper's rule
+    # fast (> spaces.fast_mps): cruise; a nominal gap is the desired one
+    "hard_decelerate", "decelerate", "maintain",  # close
+    "decelerate", "maintain", "maintain",  # nominal
+    "maintain", "maintain", "maintain",  # far
+)  # fmt: skip
+"""A speed-dependent level-0 rule (needs ``spaces.own_speed``): slow, medium, fast x 9.
+
+The paper's rule has one desired gap at every speed: a jam at the speed floor with
+nominal gaps is as steady for it as flow at 15 m/s (stable & nominal maintains), and
+nothing makes it accelerate on a free road but a far gap, so it cruises to the 88 km/h
+cap. A car-following model's desired gap grows with speed (the IDM's s0 + v T,
+Treiber et al. 2000: ~12 m at 8 m/s, ~22 m at 16 m/s with T = 1.2 s): slow, a
+nominal gap (11-27 m) is more than wanted and is closed; fast, it is the wanted one,
+and a far gap is no reason to go faster. The medium speed class keeps the paper's
+rule. See ``spaces.level0_rule`` in defaults.toml for what it does to the traffic."""
+
+LEVEL0_RULES: dict[str, tuple[str, ...]] = {
+    "paper": PAPER_LEVEL0_RULE,
+    "queue": QUEUE_LEVEL0_RULE,
+    "speed": SPEED_LEVEL0_RULE,
+}
+"""The named level-0 rules: ``spaces.level0_rule = "speed"`` is ``SPEED_LEVEL0_RULE``."""
+
 
 @dataclass(frozen=True)
 class SpacesConfig:
@@ -88,11 +117,16 @@ class SpacesConfig:
         _positive(self, "spaces", "close_m", "far_m", "sight_m", "hard_mps2", "n_lanes")
         # a list from JSON metadata or TOML: a tuple keeps the config hashable
         object.__setattr__(self, "level0_rule", tuple(self.level0_rule))
-        if len(self.level0_rule) != 9:
+        if len(self.level0_rule) not in (9, 27):
             raise ConfigError(
                 "spaces.level0_rule needs 9 actions, one per front (distance, motion) class "
-                f"(close, nominal, far x approaching, stable, distancing), got "
-                f"{len(self.level0_rule)}"
+                f"(close, nominal, far x approaching, stable, distancing), or 27 (the same "
+                f"for each own-speed class: slow, medium, fast), got {len(self.level0_rule)}"
+            )
+        if len(self.level0_rule) == 27 and not self.own_speed:
+            raise ConfigError(
+                "spaces.level0_rule has 27 actions (one per own-speed class) but "
+                "spaces.own_speed is false: the state has no speed to condition on"
             )
         unknown = sorted({a for a in self.level0_rule if a not in LEVEL0_ACTIONS})
         if unknown:
@@ -328,7 +362,8 @@ class TrainConfig:
     final policy), because the learner's policy oscillates around the optimum while
     its time average converges. ``save_level0``: also write the level-0 rule as
     ``level-0`` with its visits in the level-1 training traffic (validation then
-    compares it too).
+    compares it too). ``backoff_visits``: the weight, in visits, of a state's context
+    in the exported policy (:mod:`trafficval.rl.backoff`; 0 the paper's table).
     """
 
     levels: int = 3
@@ -340,6 +375,7 @@ class TrainConfig:
     mixture: bool = False
     average_fraction: float = 0.5
     average_min_visits: int = 50
+    backoff_visits: float = 0.0
     save_level0: bool = False
 
     def __post_init__(self) -> None:
@@ -348,7 +384,7 @@ class TrainConfig:
         )
         if not 0 <= self.seed < 2**63:  # numpy's SeedSequence takes non-negative integers
             raise ConfigError(f"train.seed must be a non-negative integer, got {self.seed}")
-        _nonnegative(self, "train", "average_min_visits")
+        _nonnegative(self, "train", "average_min_visits", "backoff_visits")
         if not 0.0 <= self.average_fraction <= 1.0:
             raise ConfigError(
                 f"train.average_fraction must be in [0, 1], got {self.average_fraction}"
@@ -648,6 +684,13 @@ def _section_types() -> dict[str, type]:
 
 def _coerce(value: Any, typ: Any, where: str) -> Any:
     origin = get_origin(typ)
+    if origin is tuple and where.endswith("spaces.level0_rule") and isinstance(value, str):
+        if value not in LEVEL0_RULES:
+            raise ConfigError(
+                f"{where}: unknown rule {value!r}; a list of actions or one of "
+                f"{sorted(LEVEL0_RULES)}"
+            )
+        return LEVEL0_RULES[value]
     if origin is tuple:
         (inner, *_rest) = get_args(typ)
         if not isinstance(value, (list, tuple)):

@@ -111,6 +111,7 @@ from trafficval.policy import (
     read_policy_metadata,
     save_policy,
 )
+from trafficval.rl.backoff import backoff_policy
 from trafficval.rl.diagnostics import (
     EPISODES_SUFFIX,
     TOP_STATES_SUFFIX,
@@ -383,6 +384,8 @@ def train_level(
     if seen.any():
         mean_pi = pi_sum[seen] / pi_n[seen, None]
         probs[seen] = mean_pi / mean_pi.sum(axis=1, keepdims=True)
+    if tr.backoff_visits > 0:  # unfamiliar states act like familiar ones of their context
+        probs = backoff_policy(probs, visits, config.spaces, strength=tr.backoff_visits)
     q, v = learner.q.copy(), learner.v.copy()
     diag = TrainingDiagnostics(
         level, episodes_frame(stats), tracker.frame(visits, level, config.spaces), None

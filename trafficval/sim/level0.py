@@ -9,7 +9,9 @@ The paper's rule (``trafficval.config.PAPER_LEVEL0_RULE``):
 * otherwise (stable & nominal, distancing & close) -> maintain.
 
 The rule is data (``spaces.level0_rule``: an action per front distance x motion
-class), the paper's by default. ``trafficval.config.QUEUE_LEVEL0_RULE`` differs in
+class, or per own-speed class too), the paper's by default.
+``trafficval.config.SPEED_LEVEL0_RULE`` depends on the own speed like a
+car-following model's desired gap. ``trafficval.config.QUEUE_LEVEL0_RULE`` differs in
 one class, distancing & close -> accelerate (a queue discharges; the paper's rule
 maintains until the gap is nominal), a lever measured for the speed target (the
 setting's comment in defaults.toml).
@@ -40,7 +42,10 @@ FloatArray = npt.NDArray[np.float64]
 
 
 def level0_rule(
-    distance: npt.ArrayLike, motion: npt.ArrayLike, rule: Sequence[str] = PAPER_LEVEL0_RULE
+    distance: npt.ArrayLike,
+    motion: npt.ArrayLike,
+    rule: Sequence[str] = PAPER_LEVEL0_RULE,
+    speed: npt.ArrayLike | None = None,
 ) -> IntArray:
     """Level-0 action from the front slot's distance and motion classes (any shape).
 
@@ -53,26 +58,37 @@ def level0_rule(
         The action (a lower-case :class:`~trafficval.spaces.Action` name) of each
         front class, distance-major: close x (approaching, stable, distancing),
         nominal x ..., far x ... (``spaces.level0_rule``); the paper's by default.
+        27 actions are the same for each own-speed class (slow, medium, fast), and
+        need ``speed``.
+    speed : array of int, optional
+        :class:`~trafficval.spaces.Speed` classes of the vehicles, for a 27-action rule.
 
     Returns
     -------
     array of int
         :class:`~trafficval.spaces.Action` ids.
     """
-    d = np.asarray(distance, dtype=np.int64)
-    m = np.asarray(motion, dtype=np.int64)
-    d, m = np.broadcast_arrays(d, m)
     lookup = np.array([Action[a.upper()] for a in rule], dtype=np.int64)
-    if lookup.size != len(Distance) * len(Motion):
-        raise ValueError(f"a level-0 rule has 9 actions, got {lookup.size}")
-    return lookup[d * len(Motion) + m]
+    per_speed = len(Distance) * len(Motion)
+    if lookup.size not in (per_speed, 3 * per_speed):
+        raise ValueError(f"a level-0 rule has 9 or 27 actions, got {lookup.size}")
+    if lookup.size == per_speed:
+        d, m = np.broadcast_arrays(np.asarray(distance, np.int64), np.asarray(motion, np.int64))
+        return lookup[d * len(Motion) + m]
+    if speed is None:
+        raise ValueError("a 27-action level-0 rule needs the own-speed classes (speed=...)")
+    d, m, sp = np.broadcast_arrays(
+        np.asarray(distance, np.int64), np.asarray(motion, np.int64), np.asarray(speed, np.int64)
+    )
+    return lookup[sp * per_speed + d * len(Motion) + m]
 
 
 @lru_cache(maxsize=8)
 def _table(spaces: SpacesConfig) -> IntArray:
     space = StateSpace(spaces)
     d, m, _ = space.decode(np.arange(space.size, dtype=np.int64))
-    table = level0_rule(d[:, Slot.FRONT], m[:, Slot.FRONT], spaces.level0_rule)
+    speed = space.decode_speed(np.arange(space.size, dtype=np.int64))
+    table = level0_rule(d[:, Slot.FRONT], m[:, Slot.FRONT], spaces.level0_rule, speed)
     table.setflags(write=False)  # shared by every caller through the cache
     return table
 
