@@ -28,9 +28,10 @@ from trafficval.sim.level0 import (
     level0_policy,
     level0_probs,
     level0_rule,
+    level0_table,
 )
 from trafficval.sim.motion import advance
-from trafficval.sim.reward import EFFORT, reward_terms
+from trafficval.sim.reward import EFFORT, effort_table, reward_terms
 from trafficval.sim.streams import BatchedGenerator, spawn_generators
 from trafficval.spaces import Action, Distance, Motion, Slot, StateSpace, observe
 
@@ -456,6 +457,9 @@ def test_the_speed_rule_conditions_on_the_own_speed_class() -> None:
     np.testing.assert_array_equal(level0_probs(sp).argmax(axis=1), acts)
     with pytest.raises(ValueError, match="needs the own-speed classes"):
         level0_rule(0, 0, SPEED_LEVEL0_RULE)
+    # without the own-speed class every state is "medium": the paper's rule
+    blind = SpacesConfig(own_speed=False, level0_rule=SPEED_LEVEL0_RULE)
+    np.testing.assert_array_equal(level0_table(blind), level0_table(PAPER))
     # by name in a settings file or override
     cfg, _ = load_config(overrides=["spaces.own_speed=true", "spaces.level0_rule=speed"])
     assert cfg.spaces == sp
@@ -466,7 +470,6 @@ def test_the_speed_rule_conditions_on_the_own_speed_class() -> None:
 @pytest.mark.parametrize(
     ("rule", "message"),
     [(PAPER_LEVEL0_RULE[:8], "needs 9 actions"),
-     (SPEED_LEVEL0_RULE, "spaces.own_speed is false"),
      (("move_left", *PAPER_LEVEL0_RULE[1:]), r"unknown action\(s\) \['move_left'\]"),
      (("brake", *PAPER_LEVEL0_RULE[1:]), "unknown action")],
 )  # fmt: skip
@@ -477,7 +480,7 @@ def test_a_bad_level0_rule_is_refused(rule: tuple[str, ...], message: str) -> No
 
 # ---------------------------------------------------------------- reward
 def test_reward_terms_by_construction() -> None:
-    cfg = RewardConfig(w_speed=1.0, w_distance=4.0, desired_speed_mps=0.0)  # the paper's
+    cfg = RewardConfig(w_speed=1.0, w_distance=4.0, desired_speed_mps=0.0, hard_effort=0.5)
     t = reward_terms(
         collided=np.array([True, False, False, False]),
         v_mps=np.array([10.0, 20.0, 15.0, 15.0]),
@@ -496,6 +499,25 @@ def test_reward_terms_by_construction() -> None:
         t.total, 1000 * t.collision + t.speed + 4 * t.distance + 10 * t.effort
     )
     assert EFFORT.tolist() == [0, -0.25, -0.25, -0.5, -0.5, -1, -1]
+
+
+def test_the_hard_actions_effort_is_a_setting_in_both_paths() -> None:
+    """reward.hard_effort replaces DESIGN.md's 0.5 for hard actions, numpy and compiled."""
+    cfg = dataclasses.replace(RewardConfig(), hard_effort=1.5, desired_speed_mps=0.0)
+    assert effort_table(cfg).tolist() == [0, -0.25, -0.25, -1.5, -1.5, -1, -1]
+    assert effort_table().tolist() == EFFORT.tolist()
+    sim = BatchedSim(2, seed=4, drivers=[PolicyDriver(uniform_policy(SP))], reward=cfg)
+    hard = 0
+    for _ in range(3):
+        res = sim.step()
+        np.testing.assert_array_equal(res.terms.effort, effort_table(cfg)[res.actions])
+        mine = reward_terms(res.collided, res.v_end_mps, res.v_end_mps.mean(1, keepdims=True),
+                            res.observation.front_distance, res.actions, cfg)  # fmt: skip
+        np.testing.assert_allclose(res.terms.effort, mine.effort)
+        hard += int(np.isin(res.actions, [Action.HARD_ACCELERATE, Action.HARD_DECELERATE]).sum())
+    assert hard > 0
+    with pytest.raises(ValueError, match="hard_effort"):
+        RewardConfig(hard_effort=-1.0)
 
 
 def test_reward_speed_term_against_a_desired_speed() -> None:
@@ -527,7 +549,7 @@ def test_step_reward_uses_the_state_after_the_step_and_the_env_mean_speed() -> N
         vbar = res.v_end_mps.mean(axis=1, keepdims=True)
         np.testing.assert_allclose(res.terms.speed, -np.abs(res.v_end_mps - vbar) / vbar)
         np.testing.assert_array_equal(res.terms.distance, res.observation.front_distance - 1)
-        np.testing.assert_array_equal(res.terms.effort, EFFORT[res.actions])
+        np.testing.assert_array_equal(res.terms.effort, effort_table(relative)[res.actions])
         np.testing.assert_array_equal(res.terms.collision, -res.collided.astype(float))
         np.testing.assert_array_equal(res.observation.states, sim.observation.states)
 

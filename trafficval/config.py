@@ -72,7 +72,10 @@ SPEED_LEVEL0_RULE: tuple[str, ...] = (
     "decelerate", "maintain", "maintain",  # nominal
     "maintain", "maintain", "maintain",  # far
 )  # fmt: skip
-"""A speed-dependent level-0 rule (needs ``spaces.own_speed``): slow, medium, fast x 9.
+"""A speed-dependent level-0 rule: slow, medium, fast x 9 (the paper's rule when medium).
+
+Without ``spaces.own_speed`` every state's speed class is medium
+(:meth:`~trafficval.spaces.StateSpace.decode_speed`), so the rule is the paper's.
 
 The paper's rule has one desired gap at every speed: a jam at the speed floor with
 nominal gaps is as steady for it as flow at 15 m/s (stable & nominal maintains), and
@@ -122,11 +125,6 @@ class SpacesConfig:
                 "spaces.level0_rule needs 9 actions, one per front (distance, motion) class "
                 f"(close, nominal, far x approaching, stable, distancing), or 27 (the same "
                 f"for each own-speed class: slow, medium, fast), got {len(self.level0_rule)}"
-            )
-        if len(self.level0_rule) == 27 and not self.own_speed:
-            raise ConfigError(
-                "spaces.level0_rule has 27 actions (one per own-speed class) but "
-                "spaces.own_speed is false: the state has no speed to condition on"
             )
         unknown = sorted({a for a in self.level0_rule if a not in LEVEL0_ACTIONS})
         if unknown:
@@ -199,10 +197,11 @@ class RewardConfig:
     w_distance: float = 1.0
     w_effort: float = 10.0
     desired_speed_mps: float = 20.0  # 0: S against the traffic's mean speed (the paper's)
+    hard_effort: float = 0.5  # -E of a hard action (DESIGN.md: 0.5, twice a normal one)
 
     def __post_init__(self) -> None:
         _nonnegative(self, "reward", "w_collision", "w_speed", "w_distance", "w_effort",
-                     "desired_speed_mps")  # fmt: skip
+                     "desired_speed_mps", "hard_effort")  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ import numpy.typing as npt
 
 from trafficval.config import RewardConfig, SimConfig, SpacesConfig
 from trafficval.scene import POSITION_RESOLUTION_M
-from trafficval.sim.reward import EFFORT
+from trafficval.sim.reward import effort_table
 from trafficval.sim.scene import Observation
 from trafficval.spaces import N_SLOTS
 
@@ -77,7 +77,7 @@ def step_parameters(sim: SimConfig, spaces: SpacesConfig, reward: RewardConfig) 
         resolution_m=POSITION_RESOLUTION_M, w_collision=float(reward.w_collision),
         w_speed=float(reward.w_speed), w_distance=float(reward.w_distance),
         w_effort=float(reward.w_effort), desired_speed_mps=float(reward.desired_speed_mps),
-        effort=EFFORT,
+        effort=effort_table(reward),
         safe_following=bool(sim.safe_following), brake_mps2=float(sim.brake_mps2),
         min_gap_m=float(sim.min_gap_m),
         lane_change_brake_mps2=float(sim.lane_change_brake_mps2),

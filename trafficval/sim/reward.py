@@ -10,7 +10,7 @@
 * D in {-1, 0, 1}: the front distance class after the step (close, nominal,
   far), i.e. the front slot of the state the transition leads to;
 * E: the effort of the *chosen* action: 0 maintain, -0.25 (de)accelerate,
-  -0.5 hard, -1 lane change. A lane change off the road (left of lane 1, right
+  -0.5 hard (``reward.hard_effort``), -1 lane change. A lane change off the road (left of lane 1, right
   of the last lane) does nothing but still costs -1: the driver tried it, and
   charging the attempt is what teaches a learner not to try.
 
@@ -80,9 +80,18 @@ def speed_term(v_mps: npt.ArrayLike, v_mean_mps: npt.ArrayLike) -> FloatArray:
     return -np.abs(v - vbar) / vbar
 
 
-def effort_term(actions: npt.ArrayLike) -> FloatArray:
-    """E of chosen action ids."""
-    return EFFORT[np.asarray(actions, dtype=np.int64)]
+def effort_table(config: RewardConfig | None = None) -> FloatArray:
+    """E of each action: :data:`EFFORT`, with ``-config.hard_effort`` for the hard ones."""
+    table = EFFORT.copy()
+    if config is not None:
+        table[[Action.HARD_ACCELERATE, Action.HARD_DECELERATE]] = -config.hard_effort
+    table.setflags(write=False)
+    return table
+
+
+def effort_term(actions: npt.ArrayLike, config: RewardConfig | None = None) -> FloatArray:
+    """E of chosen action ids (:func:`effort_table` of ``config``; DESIGN.md's without)."""
+    return effort_table(config)[np.asarray(actions, dtype=np.int64)]
 
 
 def reward_terms(
@@ -115,7 +124,7 @@ def reward_terms(
     ref = config.desired_speed_mps if config.desired_speed_mps > 0 else v_mean_mps
     s = speed_term(v_mps, ref)
     d = distance_term(front_distance)
-    e = effort_term(actions)
+    e = effort_term(actions, config)
     total = (
         config.w_collision * c + config.w_speed * s + config.w_distance * d + config.w_effort * e
     )
