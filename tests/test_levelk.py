@@ -34,6 +34,7 @@ TINY_TRAIN = {
     "steps_per_episode": 15,
     "n_envs": 2,
     "learners_per_env": 3,
+    "backoff_visits": 0.0,  # the paper's table: never-visited states stay uniform
 }
 TINY_SIM = {"n_vehicles": 30, "road_length_m": 200.0}
 

@@ -416,19 +416,19 @@ def test_the_queue_rule_differs_from_the_papers_in_one_class(tmp_path) -> None: 
     space = StateSpace(SP)
     s = np.arange(space.size)
     d, m, _ = space.decode(s)
-    assert SP.level0_rule == PAPER_LEVEL0_RULE  # the default
+    assert SP.level0_rule == SPEED_LEVEL0_RULE  # the default
     # a rule written in TOML (a list) is the same config, hashable, as the tuple
     cfg, _ = load_config(
         overrides=[f"spaces.level0_rule={list(QUEUE_LEVEL0_RULE)!r}".replace("'", '"')]
     )
     assert cfg.spaces.level0_rule == QUEUE_LEVEL0_RULE and hash(cfg.spaces)
-    changed = level0_actions(s, cfg.spaces) != level0_actions(s, SP)
+    changed = level0_actions(s, cfg.spaces) != level0_actions(s, PAPER)
     queue = (d[:, Slot.FRONT] == Distance.CLOSE) & (m[:, Slot.FRONT] == Motion.DISTANCING)
     np.testing.assert_array_equal(changed, queue)
     assert np.all(level0_actions(s[queue], cfg.spaces) == Action.ACCELERATE)
     assert np.all(Level0Driver(cfg.spaces).act(s[queue], None) == Action.ACCELERATE)
     # a policy file from before the setting was trained against the paper's rule
-    path = save_policy(level0_policy(SP), tmp_path / "level-0")
+    path = save_policy(level0_policy(PAPER), tmp_path / "level-0")
     meta = json.loads(path.with_suffix(".json").read_text())
     del meta["spaces"]["level0_rule"]
     path.with_suffix(".json").write_text(json.dumps(meta))
@@ -459,7 +459,8 @@ def test_the_speed_rule_conditions_on_the_own_speed_class() -> None:
         level0_rule(0, 0, SPEED_LEVEL0_RULE)
     # without the own-speed class every state is "medium": the paper's rule
     blind = SpacesConfig(own_speed=False, level0_rule=SPEED_LEVEL0_RULE)
-    np.testing.assert_array_equal(level0_table(blind), level0_table(PAPER))
+    paper_blind = SpacesConfig(own_speed=False, level0_rule=PAPER_LEVEL0_RULE)
+    np.testing.assert_array_equal(level0_table(blind), level0_table(paper_blind))
     # by name in a settings file or override
     cfg, _ = load_config(overrides=["spaces.own_speed=true", "spaces.level0_rule=speed"])
     assert cfg.spaces == sp

@@ -105,7 +105,7 @@ class SpacesConfig:
     maintain_mps2: float = 0.25
     hard_mps2: float = 3.0
     lane_position: bool = True
-    own_speed: bool = False
+    own_speed: bool = True
     slow_mps: float = 8.0
     fast_mps: float = 16.0
     n_lanes: int = 5
@@ -114,7 +114,7 @@ class SpacesConfig:
     accel_high_mps2: float = 2.5
     hard_base_mps2: float = 3.5
     hard_sd_mps2: float = 0.3
-    level0_rule: tuple[str, ...] = PAPER_LEVEL0_RULE
+    level0_rule: tuple[str, ...] = SPEED_LEVEL0_RULE
 
     def __post_init__(self) -> None:
         _positive(self, "spaces", "close_m", "far_m", "sight_m", "hard_mps2", "n_lanes")
@@ -193,7 +193,7 @@ class RewardConfig:
     depart from the authors' weights: defaults.toml, [reward]."""
 
     w_collision: float = 1000.0
-    w_speed: float = 4.0
+    w_speed: float = 16.0
     w_distance: float = 1.0
     w_effort: float = 10.0
     desired_speed_mps: float = 20.0  # 0: S against the traffic's mean speed (the paper's)
@@ -374,7 +374,7 @@ class TrainConfig:
     mixture: bool = False
     average_fraction: float = 0.5
     average_min_visits: int = 50
-    backoff_visits: float = 0.0
+    backoff_visits: float = 500.0
     save_level0: bool = False
 
     def __post_init__(self) -> None:
