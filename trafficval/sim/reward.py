@@ -10,8 +10,8 @@
 * D in {-1, 0, 1}: the front distance class after the step (close, nominal,
   far), i.e. the front slot of the state the transition leads to;
 * E: the effort of the *chosen* action: 0 maintain, -0.25 (de)accelerate,
-  -0.5 hard (``reward.hard_effort``), -1 lane change. A lane change off the road (left of lane 1, right
-  of the last lane) does nothing but still costs -1: the driver tried it, and
+  -0.5 hard (``reward.hard_effort``), -1 lane change. A lane change off the road (left
+  of lane 1, right of the last lane) does nothing but still costs -1: the driver tried it, and
   charging the attempt is what teaches a learner not to try.
 
 The terms are returned separately as well as combined (they go into ``info``
