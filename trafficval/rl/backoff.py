@@ -80,7 +80,7 @@ def backoff_policy(
     --------
     >>> import numpy as np
     >>> from trafficval.config import SpacesConfig
-    >>> sp = SpacesConfig(lane_position=False)
+    >>> sp = SpacesConfig(lane_position=False, own_speed=False)  # 9**5 states
     >>> p = np.full((9**5, 7), 1 / 7); k = np.zeros(9**5, dtype=np.int64)
     >>> p[0] = [1, 0, 0, 0, 0, 0, 0]; k[0] = 100  # one well-learnt state
     >>> out = backoff_policy(p, k, sp, strength=50)
@@ -108,9 +108,8 @@ def backoff_policy(
     mean = np.zeros_like(sums)
     mean[known] = sums[known] / n_ctx[known, None]
     w = np.where(known[ctx], strength, 0.0)
-    out = (n[:, None] * p + w[:, None] * mean[ctx]) / np.maximum(n + w, 1e-300)[:, None]
-    keep = (n + w) == 0  # an unvisited state of an unvisited context: as it was
-    out[keep] = p[keep]
-    out /= out.sum(axis=1, keepdims=True)
-    out[keep] = p[keep]  # to the bit
-    return np.asarray(out, dtype=np.float64)
+    out = p.copy()  # an unvisited state of an unvisited context stays as it was
+    upd = (n + w) > 0
+    mixed = n[upd, None] * p[upd] + w[upd, None] * mean[ctx[upd]]
+    out[upd] = mixed / mixed.sum(axis=1, keepdims=True)
+    return out
