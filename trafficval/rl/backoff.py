@@ -109,7 +109,8 @@ def backoff_policy(
     mean[known] = sums[known] / n_ctx[known, None]
     w = np.where(known[ctx], strength, 0.0)
     out = p.copy()  # an unvisited state of an unvisited context stays as it was
-    upd = (n + w) > 0
-    mixed = n[upd, None] * p[upd] + w[upd, None] * mean[ctx[upd]]
+    denom = n + w
+    upd = denom > 0
+    mixed = (n[upd, None] * p[upd] + w[upd, None] * mean[ctx[upd]]) / denom[upd, None]
     out[upd] = mixed / mixed.sum(axis=1, keepdims=True)
     return out
